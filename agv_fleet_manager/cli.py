@@ -1,0 +1,197 @@
+"""The ``agv-fleet`` command: simulate, compare controllers, check plant files, list backends."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .core.cells import CellGraph
+from .core.plant import PlantFileError, load_plant
+from .core.types import PlanningConfig
+
+
+def find_plant(name: str) -> Path:
+    """A plant file path, or the name of a shipped plant (``paper`` → paper_plant.yaml)."""
+    p = Path(name)
+    if p.exists():
+        return p
+    stem = name if name.endswith("_plant") or name.endswith(".yaml") else f"{name}_plant"
+    stem = stem.removesuffix(".yaml")
+    here = Path(__file__).resolve().parent
+    roots = [here.parent / "config/plants",
+             Path(sys.prefix) / "share/agv_fleet_manager/config/plants"]
+    for root in roots:
+        f = root / f"{stem}.yaml"
+        if f.exists():
+            return f
+    raise PlantFileError(name, "file", "does not exist (and is not a shipped plant name)")
+
+
+def _config(args, plant) -> PlanningConfig:
+    return PlanningConfig(
+        dt_s=args.dt, speed_mps=plant.params.speed_mps, horizon_s=args.horizon,
+        period_s=args.period, safety_distance_m=plant.params.safety_distance_m,
+        priority_rule=args.priority_rule,
+    )
+
+
+def _simulate(args, name: str, progress: bool):
+    from .control.factory import make_controller
+    from .sim.simulator import Simulator
+
+    plant = load_plant(find_plant(args.plant))
+    cfg = _config(args, plant)
+    cells = CellGraph(plant, cfg.cell_length_m)
+    ctl = make_controller(name, plant, cells, cfg, seed=args.seed, time_limit_s=args.time_limit,
+                          backup=args.backup)
+    sim = Simulator(plant, cells, cfg, ctl, deadlock_timeout_s=args.deadlock_timeout)
+    bar = None
+    if progress:
+        try:
+            from tqdm import tqdm
+
+            bar = tqdm(total=args.duration, unit="s", desc=f"{name:>12}", file=sys.stderr,
+                       leave=False, bar_format="{desc}: {percentage:3.0f}%|{bar}| "
+                       "{n:.0f}/{total:.0f} s plant time [{elapsed}<{remaining}]")
+        except ImportError:
+            bar = None
+    last = [0.0]
+
+    def tick(t):
+        if bar is not None:
+            bar.update(t - last[0])
+            last[0] = t
+
+    res = sim.run(args.duration, progress=tick)
+    if bar is not None:
+        bar.close()
+    figure = None
+    if args.figures:
+        from .sim.figures import waiting_map
+
+        figure = waiting_map(cells, res.waiting_s_per_cell,
+                             Path(args.figures) / f"waiting_{name}.png",
+                             title=f"Waiting time, {plant.name}, {name}, {args.duration:.0f} s")
+    return res, figure
+
+
+_COLUMNS = [
+    ("controller", "{}"), ("working %", "{:.1f}"), ("waiting %", "{:.1f}"),
+    ("laps/h", "{:.0f}"), ("collisions", "{}"), ("near misses", "{}"), ("deadlocks", "{}"),
+    ("p50 ms", "{:.2f}"), ("p99 ms", "{:.2f}"), ("max ms", "{:.2f}"), ("fallbacks", "{}"),
+]
+
+
+def _row(r) -> list:
+    return [r.controller, 100 * r.working_rate, 100 * r.waiting_rate, r.throughput_laps_per_h,
+            r.collisions, r.near_misses, r.deadlocks, r.latency_ms["p50"], r.latency_ms["p99"],
+            r.latency_ms["max"], r.fallbacks]
+
+
+def format_table(results) -> str:
+    rows = [[fmt.format(v) for (_, fmt), v in zip(_COLUMNS, _row(r))] for r in results]
+    heads = [h for h, _ in _COLUMNS]
+    widths = [max(len(h), *(len(r[k]) for r in rows)) for k, h in enumerate(heads)]
+    line = "  ".join(h.rjust(w) for h, w in zip(heads, widths))
+    out = [line, "  ".join("-" * w for w in widths)]
+    out += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
+    return "\n".join(out)
+
+
+def cmd_simulate(args) -> int:
+    names = [n.strip() for n in args.controller.split(",") if n.strip()]
+    results, figures = [], []
+    for name in names:
+        res, fig = _simulate(args, name, progress=not args.json and sys.stderr.isatty())
+        results.append(res)
+        if fig:
+            figures.append(fig)
+    if args.json:
+        print(json.dumps([r.as_dict() for r in results], indent=2))
+    else:
+        print(f"plant {args.plant}, {args.duration:.0f} s plant time, seed {args.seed}")
+        print(format_table(results))
+        if len(results) > 1:
+            base = results[0]
+            for r in results[1:]:
+                print(f"{r.controller}: working rate {100 * r.working_rate:.1f} % vs "
+                      f"{base.controller} {100 * base.working_rate:.1f} % "
+                      f"({100 * (r.working_rate - base.working_rate):+.1f} points)")
+        for f in figures:
+            print(f"waiting-time map: {f}")
+    return 1 if any(r.collisions for r in results) else 0
+
+
+def cmd_plants_check(args) -> int:
+    status = 0
+    for f in args.files:
+        try:
+            plant = load_plant(f)
+            cells = CellGraph(plant, plant.params.speed_mps * args.dt)
+        except (PlantFileError, OSError) as exc:
+            print(f"ERROR {exc}", file=sys.stderr)
+            status = 1
+            continue
+        print(f"OK {f}: plant {plant.name!r}, {plant.graph.number_of_nodes()} nodes, "
+              f"{plant.graph.number_of_edges()} lanes, {len(plant.intersections())} "
+              f"intersections, {len(plant.stations)} stations, {len(plant.routes)} routes, "
+              f"{len(plant.fleet)} AGVs, {cells.num_cells} cells of {cells.cell_length_m} m")
+    return status
+
+
+def cmd_backends(args) -> int:
+    from .solvers.registry import availability, describe
+
+    for name, doc in describe().items():
+        av = availability(name)
+        state = "available" if av else f"unavailable: {av.reason}"
+        extra = f" ({av.reason})" if av and av.reason else ""
+        print(f"{name:>8}  {state}{extra}\n          {doc}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="agv-fleet", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("simulate", help="simulate a plant under one or more controllers")
+    s.add_argument("--plant", default="paper", help="plant YAML/.map file or shipped name")
+    s.add_argument("--controller", default="sa",
+                   help="controller name, or several comma-separated to compare "
+                   "(conventional, sa, exact, highs, gurobi, cpsat, greedy, ...)")
+    s.add_argument("--duration", type=float, default=1000.0, help="plant time (s)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--period", type=float, default=3.0, help="control period T (s)")
+    s.add_argument("--horizon", type=float, default=5.0, help="planning horizon H (s)")
+    s.add_argument("--dt", type=float, default=1.0, help="time step (s)")
+    s.add_argument("--time-limit", type=float, default=1.0, help="solver time limit (s)")
+    s.add_argument("--backup", default="greedy", help="backend used when the chosen one fails")
+    s.add_argument("--priority-rule", action="store_true",
+                   help="the paper's 'Gurobi +' rule: more followers, more weight")
+    s.add_argument("--deadlock-timeout", type=float, default=60.0)
+    s.add_argument("--figures", default=None, help="folder for waiting-time maps (PNG)")
+    s.add_argument("--json", action="store_true", help="print metrics as JSON")
+    s.set_defaults(func=cmd_simulate)
+    p = sub.add_parser("plants", help="plant files")
+    psub = p.add_subparsers(dest="plants_command", required=True)
+    c = psub.add_parser("check", help="validate plant files")
+    c.add_argument("files", nargs="+")
+    c.add_argument("--dt", type=float, default=1.0)
+    c.set_defaults(func=cmd_plants_check)
+    b = sub.add_parser("backends", help="list solver backends and whether they can run here")
+    b.set_defaults(func=cmd_backends)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (PlantFileError, ValueError) as exc:
+        print(f"agv-fleet: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,137 @@
+"""The paper's conventional baseline: rule-based intersection control with car-following.
+
+Rules, applied every time step (DESIGN.md §1; Ohzeki et al. 2019, "conventional method"):
+
+* one AGV in an intersection at a time: an intersection is the zone of cells within
+  ``zone_radius_m`` of a node where three or more lanes meet; an AGV enters only when the zone
+  is free, and only if the lane after the zone has room for it (it never blocks the box);
+* AGVs on priority routes (the circumference) go first when two want the same zone, then
+  the AGV that has waited longest;
+* car-following: an AGV advances only if it stays at least the safety distance from every
+  other AGV.
+
+It produces a :class:`Plan` over the same horizon as the QUBO planner by rolling these rules
+forward, so the simulator executes and validates both in the same way.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..core.cells import CellGraph
+from ..core.types import FleetSnapshot, Plan, PlanningConfig
+from ..core.validator import PlanValidator
+
+
+class ConventionalController:
+    name = "conventional"
+
+    def __init__(self, cells: CellGraph, config: PlanningConfig, zone_radius_m: float = 3.5,
+                 priority_agvs: frozenset[str] = frozenset()):
+        self.cells = cells
+        self.config = config
+        self.priority_agvs = frozenset(priority_agvs)
+        c = config.cell_length_m
+        zr = zone_radius_m
+        if zr < 0:
+            raise ValueError(f"zone_radius_m must be >= 0, got {zr}")
+        self.zone_radius_cells = int(round(zr / c))
+        ptr, idx = cells.balls(self.zone_radius_cells)
+        self.zone_of = np.full(cells.num_cells, -1, dtype=np.int64)
+        self.zone_cells: list[np.ndarray] = []
+        for z, node in enumerate(sorted(cells.plant.intersections())):
+            nc = cells.node_cell[node]
+            members = idx[ptr[nc] : ptr[nc + 1]]
+            self.zone_of[members] = z
+            self.zone_cells.append(members)
+        self.sep = config.min_separation_cells
+        self._near = cells.balls(self.sep - 1)  # cells closer than the separation
+        self.validator = PlanValidator(cells, config.safety_distance_m, config.speed_mps,
+                                       config.dt_s)
+        self._waited: dict[str, int] = {}
+
+    def _too_close(self, cell: int, occupied: np.ndarray) -> bool:
+        ptr, idx = self._near
+        return bool(occupied[idx[ptr[cell] : ptr[cell + 1]]].any())
+
+    def plan(self, snapshot: FleetSnapshot) -> Plan:
+        t0 = time.perf_counter()
+        K = self.config.horizon_steps
+        agvs = snapshot.agvs
+        n = len(agvs)
+        paths = [a.path_ahead for a in agvs]
+        pos_idx = np.zeros(n, dtype=np.int64)
+        traj = np.empty((n, K + 1), dtype=np.int64)
+        traj[:, 0] = [a.cell for a in agvs]
+        waited = np.array([self._waited.get(a.agv_id, 0) for a in agvs])
+        prio = np.array([a.agv_id in self.priority_agvs for a in agvs])
+        executed_wait = waited.copy()
+        for t in range(K):
+            cur = traj[:, t]
+            holder = {}
+            for i in range(n):
+                z = self.zone_of[cur[i]]
+                if z >= 0:
+                    holder.setdefault(int(z), i)
+            occupied = np.zeros(self.cells.num_cells, dtype=bool)
+            occupied[cur] = True
+            nxt = cur.copy()
+            inside = np.array([self.zone_of[c] >= 0 for c in cur])
+            order = sorted(range(n), key=lambda i: (not inside[i], not prio[i], -waited[i], i))
+            for i in order:
+                moved = False
+                k = pos_idx[i] + 1
+                if agvs[i].active and k < len(paths[i]):
+                    c_next = paths[i][k]
+                    occupied[cur[i]] = False  # my own cell does not block me
+                    ok = not self._too_close(c_next, occupied)
+                    z = int(self.zone_of[c_next])
+                    if ok and z >= 0 and holder.get(z, i) != i:
+                        ok = False  # another AGV holds this intersection
+                    if ok and z >= 0 and self.zone_of[cur[i]] != z:
+                        ok = self._exit_clear(paths[i], k, z, occupied)
+                    if ok:
+                        nxt[i] = c_next
+                        pos_idx[i] = k
+                        moved = True
+                        if z >= 0:
+                            holder[z] = i
+                    occupied[nxt[i]] = True
+                    if moved:
+                        occupied[cur[i]] = True  # still there until the step ends
+                if agvs[i].active:
+                    waited[i] = 0 if moved else waited[i] + 1
+            traj[:, t + 1] = nxt
+            if t + 1 == self.config.execute_steps:
+                executed_wait = waited.copy()
+        for a, w in zip(agvs, executed_wait):
+            self._waited[a.agv_id] = int(w)
+        tv = time.perf_counter()
+        verdict = self.validator.validate(snapshot, traj)
+        fallback = ""
+        if not verdict.ok:  # never publish what the validator rejects
+            fallback = (
+                f"hold in place: validator rejected the rule-based plan: {verdict.summary()}"
+            )
+            traj = np.repeat(traj[:, :1], K + 1, axis=1)
+            verdict = self.validator.validate(snapshot, traj, allow_preexisting=True)
+        adv = (traj[:, 1:] != traj[:, :-1]).sum(axis=1)
+        return Plan(snapshot.cycle, tuple(a.agv_id for a in agvs), traj, adv,
+                    float(adv.sum()), self.name, fallback, verdict,
+                    {"build": 0.0, "solve": tv - t0, "validate": time.perf_counter() - tv,
+                     "total": time.perf_counter() - t0})
+
+    def _exit_clear(self, path, k, z, occupied) -> bool:
+        """Room for the AGV on its lane after zone ``z``: the first cell past the zone and the
+        safety distance beyond it are free (it will not stop inside the intersection)."""
+        j = k
+        while j < len(path) and self.zone_of[path[j]] == z:
+            j += 1
+        if j >= len(path):
+            return True
+        for c in path[j : j + self.sep]:
+            if occupied[c] or self._too_close(c, occupied):
+                return False
+        return True

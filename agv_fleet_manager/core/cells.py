@@ -1,0 +1,170 @@
+"""Discretisation of a plant into cells of ``v·dt`` metres (DESIGN.md §2).
+
+Every plant node is a cell; every physical lane of length L is cut into ``n = L / cell`` steps,
+giving ``n - 1`` interior cells shared by both directions of a two-way aisle. An AGV occupies
+one cell per time step and moves at most one cell per step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .plant import NodeId, Plant, PlantFileError
+
+CellId = int
+
+
+@dataclass(frozen=True)
+class CellLocation:
+    """Where a cell is on the plant: on physical lane ``u``-``v`` at ``offset_m`` from ``u``.
+
+    Node cells have ``v is None`` and ``offset_m == 0``.
+    """
+
+    u: NodeId
+    v: NodeId | None
+    offset_m: float
+
+
+class CellGraph:
+    """The plant cut into cells.
+
+    Attributes:
+        cell_length_m: length of one cell (m), ``speed · dt``.
+        xy: ``(N, 2)`` array of cell centres (m).
+        node_cell: plant node → its cell.
+        lane_cells: directed lane ``(u, v)`` → cells from ``u`` to ``v`` inclusive.
+        locations: per cell, its :class:`CellLocation`.
+    """
+
+    def __init__(self, plant: Plant, cell_length_m: float, tolerance: float = 0.25):
+        if not cell_length_m > 0:
+            raise ValueError(f"cell_length_m must be > 0, got {cell_length_m!r}")
+        self.plant = plant
+        self.cell_length_m = float(cell_length_m)
+        nodes = list(plant.graph.nodes)
+        self.node_cell: dict[NodeId, CellId] = {n: i for i, n in enumerate(nodes)}
+        xy: list[tuple[float, float]] = [plant.xy(n) for n in nodes]
+        locations: list[CellLocation] = [CellLocation(n, None, 0.0) for n in nodes]
+        self.lane_cells: dict[tuple[NodeId, NodeId], tuple[CellId, ...]] = {}
+        undirected_edges: list[tuple[int, int]] = []
+        for u, v in plant.physical_lanes():
+            length = (
+                plant.graph.edges[u, v]["length_m"]
+                if plant.graph.has_edge(u, v)
+                else plant.graph.edges[v, u]["length_m"]
+            )
+            n = int(round(length / self.cell_length_m))
+            if n < 1 or abs(n * self.cell_length_m - length) > tolerance * self.cell_length_m:
+                raise PlantFileError(
+                    plant.source,
+                    f"lane {u!r}-{v!r}",
+                    f"length {length} m is not a whole number of cells of "
+                    f"{self.cell_length_m} m (speed x dt); change the lane length, the speed "
+                    "or dt",
+                )
+            (ux, uy), (vx, vy) = plant.xy(u), plant.xy(v)
+            seq = [self.node_cell[u]]
+            for k in range(1, n):
+                f = k / n
+                xy.append((ux + f * (vx - ux), uy + f * (vy - uy)))
+                locations.append(CellLocation(u, v, f * length))
+                seq.append(len(xy) - 1)
+            seq.append(self.node_cell[v])
+            for a, b in zip(seq, seq[1:]):
+                undirected_edges.append((a, b))
+            if plant.graph.has_edge(u, v):
+                self.lane_cells[(u, v)] = tuple(seq)
+            if plant.graph.has_edge(v, u):
+                self.lane_cells[(v, u)] = tuple(reversed(seq))
+        self.xy = np.asarray(xy, dtype=float)
+        self.locations: tuple[CellLocation, ...] = tuple(locations)
+        self.num_cells = len(xy)
+        # Undirected cell adjacency (CSR), for footprints measured along lanes and through
+        # intersections.
+        e = np.asarray(undirected_edges, dtype=np.int64).reshape(-1, 2)
+        both = np.concatenate([e, e[:, ::-1]])
+        order = np.lexsort((both[:, 1], both[:, 0]))
+        both = both[order]
+        self.adj_indptr = np.searchsorted(both[:, 0], np.arange(self.num_cells + 1))
+        self.adj_indices = both[:, 1].copy()
+        # Directed one-cell moves allowed by the lane directions.
+        moves = set()
+        for seq in self.lane_cells.values():
+            moves.update(zip(seq, seq[1:]))
+        self.directed_moves: frozenset[tuple[CellId, CellId]] = frozenset(moves)
+        self._balls: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._kdtree = None
+
+    # -- geometry helpers ---------------------------------------------------------------------
+
+    def neighbours(self, c: CellId) -> np.ndarray:
+        return self.adj_indices[self.adj_indptr[c] : self.adj_indptr[c + 1]]
+
+    def balls(self, radius: int) -> tuple[np.ndarray, np.ndarray]:
+        """CSR ``(indptr, indices)`` of all cells within ``radius`` cells of each cell (BFS
+        along lanes and through intersections), including the cell itself."""
+        if radius in self._balls:
+            return self._balls[radius]
+        n = self.num_cells
+        indptr = [0]
+        indices: list[int] = []
+        for c in range(n):
+            frontier = [c]
+            seen = {c}
+            for _ in range(radius):
+                nxt = []
+                for a in frontier:
+                    for b in self.adj_indices[self.adj_indptr[a] : self.adj_indptr[a + 1]]:
+                        b = int(b)
+                        if b not in seen:
+                            seen.add(b)
+                            nxt.append(b)
+                frontier = nxt
+            indices.extend(sorted(seen))
+            indptr.append(len(indices))
+        out = (np.asarray(indptr, dtype=np.int64), np.asarray(indices, dtype=np.int64))
+        self._balls[radius] = out
+        return out
+
+    def merge_approaches(self, radius: int) -> list[np.ndarray]:
+        """Per node where two or more lanes come in (merges and crossings): that node's cell and
+        the last ``radius`` cells of every lane leading into it."""
+        g = self.plant.graph
+        zones = []
+        for node in g.nodes:
+            if g.in_degree(node) < 2:
+                continue
+            members = {self.node_cell[node]}
+            for u in g.predecessors(node):
+                seq = self.lane_cells[(u, node)]
+                members.update(seq[max(0, len(seq) - 1 - radius) :])
+            zones.append(np.array(sorted(members), dtype=np.int64))
+        return zones
+
+    def path_cells(self, nodes: Sequence[NodeId], loop: bool = False) -> tuple[CellId, ...]:
+        """Cells along consecutive plant nodes (each hop a lane). A loop omits the repeated
+        start cell at the end."""
+        hops = list(zip(nodes, list(nodes[1:]) + ([nodes[0]] if loop else [])))
+        out: list[CellId] = [self.node_cell[nodes[0]]]
+        for a, b in hops:
+            try:
+                seq = self.lane_cells[(a, b)]
+            except KeyError:
+                raise ValueError(f"no lane from {a!r} to {b!r}") from None
+            out.extend(seq[1:])
+        if loop:
+            out.pop()
+        return tuple(out)
+
+    def nearest_cell(self, x: float, y: float) -> tuple[CellId, float]:
+        """The cell nearest to (x, y) and its distance (m)."""
+        if self._kdtree is None:
+            from scipy.spatial import cKDTree
+
+            self._kdtree = cKDTree(self.xy)
+        d, i = self._kdtree.query([x, y])
+        return int(i), float(d)

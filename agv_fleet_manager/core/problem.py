@@ -1,0 +1,443 @@
+"""The route-selection problem of one planning cycle: candidates, conflicts, ILP and QUBO.
+
+Notation follows Ohzeki et al. 2019 (DESIGN.md §2): q_iμ = 1 when AGV i takes candidate μ
+("advance μ cells, then hold"); w_iμ is its progress weight.
+
+* ILP:  max Σ w_iμ q_iμ  s.t.  Σ_μ q_iμ = 1 for every AGV i, and Σ_{a ∈ R} q_a ≤ 1 for every
+  (t, cell) resource R claimed by candidates of two or more AGVs.
+* QUBO: f(q) = −Σ w q + λ1 Σ_i (Σ_μ q_iμ − 1)² + λ2 Σ_{conflicting pairs (a,b)} q_a q_b.
+
+Beyond the paper, each merge or crossing node M is one more resource per step: its
+*approach* (M and the last D−1 cells of every lane into M, D the separation in cells) holds at
+most one AGV at a time. Without it two AGVs can stop on different lanes into M, each within D
+of M and exactly D apart, and neither can ever pass M without breaking the separation (a
+deadlock seen in simulation). A zone that already holds two AGVs in the snapshot is left out
+for that cycle, so holding stays feasible.
+
+Conflicts come from an index of (t, cell) resources (each candidate claims the footprint ball
+of radius r around its cell at every step t ≥ 1), never from comparing all pairs of AGVs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from .cells import CellGraph
+from .types import Candidate, FleetSnapshot, PlanningConfig
+
+
+class UnsafeSnapshotError(ValueError):
+    """The snapshot itself breaks the safety distance: holding in place is not safe either."""
+
+    def __init__(self, pairs: list[tuple[str, str]]):
+        self.pairs = pairs
+        shown = ", ".join(f"{a}/{b}" for a, b in pairs[:5])
+        super().__init__(
+            f"AGVs closer than the safety distance at the start of the cycle: {shown}"
+            + (f" and {len(pairs) - 5} more" if len(pairs) > 5 else "")
+        )
+
+
+@dataclass
+class IlpData:
+    """max c·x  s.t.  A_eq x = 1,  A_ub x ≤ 1,  x ∈ {0,1}  (scipy CSR matrices)."""
+
+    c: np.ndarray
+    a_eq: object
+    a_ub: object
+
+
+class RouteProblem:
+    """Candidates, weights and conflicts of one cycle, with ILP and QUBO views.
+
+    Attributes:
+        agv_ids: AGVs in snapshot order.
+        cand_agv: ``(A,)`` AGV index of each candidate.
+        cand_advance: ``(A,)`` cells advanced by each candidate.
+        agv_ptr: ``(n+1,)`` candidates of AGV i are ``agv_ptr[i]:agv_ptr[i+1]`` (μ = 0 first).
+        positions: ``(A, K+1)`` cell of each candidate at each step.
+        weights: ``(A,)`` progress weight w_iμ.
+        conflicts: ``(P, 2)`` conflicting candidate pairs (a < b, different AGVs), unique.
+        res_ptr, res_cand: CSR cliques: candidates that claim one contested resource.
+        components: ``(n,)`` label of each AGV's component in the conflict graph.
+    """
+
+    def __init__(self, cells: CellGraph, snapshot: FleetSnapshot, config: PlanningConfig):
+        self.cells = cells
+        self.snapshot = snapshot
+        self.config = config
+        self.agv_ids = tuple(a.agv_id for a in snapshot.agvs)
+        self.crowded_zones = 0
+        n = len(snapshot.agvs)
+        K = config.horizon_steps
+        self.horizon_steps = K
+        counts = np.empty(n, dtype=np.int64)
+        paths = []
+        for i, a in enumerate(snapshot.agvs):
+            for c in a.path_ahead:
+                if not (0 <= c < cells.num_cells):
+                    raise ValueError(
+                        f"AGV {a.agv_id!r}: cell {c} is not on the plant "
+                        f"(cells 0..{cells.num_cells - 1})"
+                    )
+            kmax = min(K, len(a.path_ahead) - 1) if a.active else 0
+            counts[i] = kmax + 1
+            paths.append(np.asarray(a.path_ahead[: K + 1], dtype=np.int64))
+        self.agv_ptr = np.concatenate([[0], np.cumsum(counts)])
+        A = int(self.agv_ptr[-1])
+        self.cand_agv = np.repeat(np.arange(n), counts)
+        self.cand_advance = np.arange(A) - self.agv_ptr[self.cand_agv]
+        steps = np.arange(K + 1)
+        self.positions = np.empty((A, K + 1), dtype=np.int64)
+        for i, p in enumerate(paths):
+            lo, hi = self.agv_ptr[i], self.agv_ptr[i + 1]
+            mu = np.arange(hi - lo)
+            self.positions[lo:hi] = p[np.minimum(steps[None, :], mu[:, None])]
+        self.priority = self._priority_factors()
+        self.weights = self.cand_advance * self.priority[self.cand_agv]
+        self._check_snapshot_separated()
+        self._build_conflicts()
+
+    # -- construction --------------------------------------------------------------------------
+
+    def _priority_factors(self) -> np.ndarray:
+        snap, cfg = self.snapshot, self.config
+        base = np.array([float(a.priority) for a in snap.agvs])
+        if not cfg.priority_rule:
+            return base
+        # Followers of AGV i: AGVs whose path ahead (within the lookahead) runs through i's
+        # cell. One dict lookup per path cell: no all-pairs comparison.
+        at = {a.cell: i for i, a in enumerate(snap.agvs)}
+        look = max(1, int(round(cfg.follower_lookahead_m / cfg.cell_length_m)))
+        followers = np.zeros(len(snap.agvs))
+        for j, a in enumerate(snap.agvs):
+            for c in a.path_ahead[1 : look + 1]:
+                i = at.get(c)
+                if i is not None and i != j:
+                    followers[i] += 1
+                    break
+        return base * (1.0 + cfg.priority_gain * followers)
+
+    def _check_snapshot_separated(self) -> None:
+        r = self.config.footprint_radius
+        ptr, idx = self.cells.balls(r)
+        cur = self.positions[self.agv_ptr[:-1], 0] if len(self.agv_ids) else np.empty(0, int)
+        owner: dict[int, int] = {}
+        bad: set[tuple[int, int]] = set()
+        for i, c in enumerate(cur):
+            for cell in idx[ptr[c] : ptr[c + 1]]:
+                j = owner.setdefault(int(cell), i)
+                if j != i:
+                    bad.add((min(i, j), max(i, j)))
+        if bad:
+            raise UnsafeSnapshotError(
+                [(self.agv_ids[i], self.agv_ids[j]) for i, j in sorted(bad)]
+            )
+
+    def _build_conflicts(self) -> None:
+        """Index (t, cell) resources and derive clique constraints and conflicting pairs."""
+        K, N = self.horizon_steps, self.cells.num_cells
+        A = len(self.cand_agv)
+        ptr, idx = self.cells.balls(self.config.footprint_radius)
+        # (candidate, resource key) for every step t = 1..K and every footprint cell.
+        cand_list, key_list = [], []
+        for t in range(1, K + 1):
+            c = self.positions[:, t]
+            sizes = ptr[c + 1] - ptr[c]
+            cand = np.repeat(np.arange(A), sizes)
+            starts = np.repeat(ptr[c], sizes)
+            offs = np.arange(len(cand)) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+            cand_list.append(cand)
+            key_list.append(t * N + idx[starts + offs])
+        base = (K + 1) * N
+        if self.config.merge_zones:
+            zones = self.cells.merge_approaches(self.config.min_separation_cells - 1)
+            zptr = np.concatenate([[0], np.cumsum([len(z) for z in zones])]).astype(np.int64)
+            zcells = np.concatenate(zones) if zones else np.empty(0, np.int64)
+            zid = np.repeat(np.arange(len(zones)), np.diff(zptr))
+            # Cell → zones (CSR), then drop zones already shared at t = 0.
+            order = np.argsort(zcells, kind="stable")
+            zc, zz = zcells[order], zid[order]
+            cptr = np.searchsorted(zc, np.arange(N + 1))
+            start = self.positions[self.agv_ptr[:-1], 0]
+            z_at0 = np.concatenate([zz[cptr[c] : cptr[c + 1]] for c in start]) if len(
+                start) else np.empty(0, np.int64)
+            crowded = np.flatnonzero(np.bincount(z_at0, minlength=len(zones)) > 1)
+            Z = len(zones)
+            for t in range(1, K + 1):
+                c = self.positions[:, t]
+                sizes = cptr[c + 1] - cptr[c]
+                cand = np.repeat(np.arange(A), sizes)
+                offs = np.arange(len(cand)) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+                z = zz[np.repeat(cptr[c], sizes) + offs]
+                keep = ~np.isin(z, crowded)
+                cand_list.append(cand[keep])
+                key_list.append(base + t * Z + z[keep])
+            base += (K + 1) * Z
+            self.crowded_zones = len(crowded)
+        if self.config.footprint_radius == 0:
+            # With zero-radius footprints, adjacent AGVs may swap cells: add (t, lane step)
+            # resources for every move between t-1 and t.
+            for t in range(1, K + 1):
+                a, b = self.positions[:, t - 1], self.positions[:, t]
+                moving = np.nonzero(a != b)[0]
+                lo, hi = np.minimum(a[moving], b[moving]), np.maximum(a[moving], b[moving])
+                cand_list.append(moving)
+                key_list.append(base + (t * N + lo) * N + hi)
+        cand = np.concatenate(cand_list) if cand_list else np.empty(0, np.int64)
+        key = np.concatenate(key_list) if key_list else np.empty(0, np.int64)
+        # One entry per (resource, candidate): candidates that hold claim the same key twice.
+        pair = np.unique(np.stack([key, cand], axis=1), axis=0) if len(key) else np.empty((0, 2))
+        key, cand = pair[:, 0], pair[:, 1]
+        agv = self.cand_agv[cand] if len(cand) else np.empty(0, np.int64)
+        # Keep resources claimed by two or more distinct AGVs.
+        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else np.empty(0)
+        ends = np.r_[starts[1:], len(key)] if len(key) else np.empty(0)
+        cliques: list[np.ndarray] = []
+        pairs: list[np.ndarray] = []
+        for s, e in zip(starts, ends):
+            if e - s < 2 or agv[s:e].min() == agv[s:e].max():
+                continue
+            members = cand[s:e]
+            cliques.append(members)
+            ma = agv[s:e]
+            ii, jj = np.triu_indices(len(members), k=1)
+            keep = ma[ii] != ma[jj]
+            pairs.append(np.stack([members[ii[keep]], members[jj[keep]]], axis=1))
+        # Deduplicate cliques (many resources are claimed by the same candidates).
+        uniq = {tuple(m.tolist()) for m in cliques}
+        # Drop cliques contained in others would be stronger still; keep it simple and exact.
+        cl = sorted(uniq)
+        self.res_ptr = np.concatenate([[0], np.cumsum([len(m) for m in cl])]).astype(np.int64)
+        self.res_cand = (
+            np.concatenate([np.asarray(m, dtype=np.int64) for m in cl])
+            if cl
+            else np.empty(0, np.int64)
+        )
+        if pairs:
+            p = np.concatenate(pairs)
+            p = np.sort(p, axis=1)
+            self.conflicts = np.unique(p, axis=0)
+        else:
+            self.conflicts = np.empty((0, 2), dtype=np.int64)
+        self.components = self._components()
+
+    def _components(self) -> np.ndarray:
+        n = len(self.agv_ids)
+        parent = np.arange(n)
+
+        def find(x):
+            while parent[x] != x:
+                parent[x] = parent[parent[x]]
+                x = parent[x]
+            return x
+
+        if len(self.conflicts):
+            for a, b in np.unique(self.cand_agv[self.conflicts], axis=0):
+                ra, rb = find(a), find(b)
+                if ra != rb:
+                    parent[ra] = rb
+        roots = np.array([find(i) for i in range(n)], dtype=np.int64)
+        _, labels = np.unique(roots, return_inverse=True)
+        return labels.astype(np.int64)
+
+    # -- views ---------------------------------------------------------------------------------
+
+    @property
+    def num_agvs(self) -> int:
+        return len(self.agv_ids)
+
+    @property
+    def num_variables(self) -> int:
+        return len(self.cand_agv)
+
+    def candidate(self, a: int) -> Candidate:
+        return Candidate(
+            int(self.cand_agv[a]), int(self.cand_advance[a]), tuple(self.positions[a].tolist())
+        )
+
+    def var(self, a: int) -> tuple[int, int]:
+        """QUBO variable label of candidate ``a``: (AGV index, μ)."""
+        return (int(self.cand_agv[a]), int(self.cand_advance[a]))
+
+    @cached_property
+    def penalties(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-AGV (λ1_i, λ2_i) chosen so that every ILP optimum is a QUBO ground state.
+
+        Why this is enough: take one component C of the conflict graph (components add up
+        independently); let W = Σ_{i∈C} max_μ w_iμ and w_max = max_{i∈C,μ} w_iμ. A feasible q
+        has f(q) = −Σ w q ≥ −W, and the optimum has f* = −OPT ≤ 0 (everyone holding is
+        feasible and has weight 0). For an infeasible q:
+          * if some AGV has m ≠ 1 candidates chosen, the reward is at most W + Σ (m_i − 1)⁺
+            w_max while the one-hot penalty is λ1 Σ (m_i − 1)²; each such AGV costs at least
+            λ1 − w_max more than it can gain, so f(q) ≥ −W + λ1 − w_max > 0 ≥ f* when
+            λ1 > W + w_max;
+          * if every AGV has exactly one candidate but two conflict, f(q) ≥ −W + λ2 > f* when
+            λ2 > W.
+        A bound of one largest gain (λ > w_max) is not enough in general: leaving one AGV
+        unassigned can free a whole queue of followers at once. We use λ2 = W + 1 and
+        λ1 = W + w_max + 1, with W taken per component, so penalties stay small where AGVs
+        are apart.
+        """
+        n = self.num_agvs
+        wmax_agv = np.zeros(n)
+        if self.num_variables:
+            np.maximum.at(wmax_agv, self.cand_agv, self.weights)
+        W = np.bincount(self.components, weights=wmax_agv, minlength=n)
+        wm = np.zeros(n)
+        np.maximum.at(wm, self.components, wmax_agv)
+        lam2 = W[self.components] + 1.0
+        lam1 = lam2 + wm[self.components]
+        return lam1, lam2
+
+    def bqm(self, labelled: bool = False):
+        """The QUBO as a :class:`dimod.BinaryQuadraticModel`.
+
+        Variables are candidate indices 0..A−1, or (AGV index, μ) with ``labelled``.
+        """
+        import dimod
+
+        lam1, lam2 = self.penalties
+        A = self.num_variables
+        # λ1 (Σ_μ q − 1)² = λ1 (−Σ q + 2 Σ_{μ<ν} q_μ q_ν + 1)   (q² = q)
+        lin = -self.weights - lam1[self.cand_agv]
+        rows, cols, vals = [], [], []
+        for i in range(self.num_agvs):
+            lo, hi = int(self.agv_ptr[i]), int(self.agv_ptr[i + 1])
+            if hi - lo > 1:
+                ii, jj = np.triu_indices(hi - lo, k=1)
+                rows.append(lo + ii)
+                cols.append(lo + jj)
+                vals.append(np.full(len(ii), 2.0 * lam1[i]))
+        if len(self.conflicts):
+            rows.append(self.conflicts[:, 0])
+            cols.append(self.conflicts[:, 1])
+            # Both AGVs of a pair are in one component, so their λ2 agree.
+            vals.append(lam2[self.cand_agv[self.conflicts[:, 0]]])
+        r = np.concatenate(rows) if rows else np.empty(0, np.int64)
+        c = np.concatenate(cols) if cols else np.empty(0, np.int64)
+        v = np.concatenate(vals) if vals else np.empty(0)
+        bqm = dimod.BinaryQuadraticModel.from_numpy_vectors(
+            lin.astype(float), (r, c, v.astype(float)), float(lam1.sum()), dimod.BINARY
+        )
+        if labelled:
+            bqm.relabel_variables({a: self.var(a) for a in range(A)}, inplace=True)
+        return bqm
+
+    def paper_bqm(self, lam1: float | None = None, lam2: float | None = None,
+                  labelled: bool = False):
+        """The paper's form: −Σ w q + λ1 Σ_i (Σ_μ q_iμ − 1)² + λ2 Σ_R (Σ_{a∈R} q_a − 1)²,
+        with R over the contested (t, cell) resources.
+
+        Relation to :meth:`bqm`: expanding (Σ_{a∈R} q_a − 1)² with q² = q gives
+        1 − Σ_{a∈R} q_a + 2 Σ_{a<b∈R} q_a q_b. So the paper's collision term is our pair
+        penalty with weight 2λ2·s_ab (s_ab = resources a and b share), plus an extra linear
+        reward λ2·d_a (d_a = contested resources candidate a claims) and a constant λ2·|R|
+        (it "penalises empty cells"). The reward λ2·d_a grows with how much contested space a
+        candidate uses, so the paper's ground state can differ from the ILP optimum unless
+        λ2·d_a is dominated; the paper scales its progress reward by (1 + λ2) to compensate.
+        Our :meth:`bqm` has neither side effect. Defaults: our per-component λ's maxima.
+        """
+        import dimod
+
+        l1d, l2d = self.penalties
+        lam1 = float(l1d.max()) if lam1 is None and self.num_agvs else float(lam1 or 0.0)
+        lam2 = float(l2d.max()) if lam2 is None and self.num_agvs else float(lam2 or 0.0)
+        bqm = dimod.BinaryQuadraticModel(dimod.BINARY)
+        labels = [self.var(a) if labelled else a for a in range(self.num_variables)]
+        for a in range(self.num_variables):
+            bqm.add_linear(labels[a], -float(self.weights[a]))
+        for i in range(self.num_agvs):
+            lo, hi = int(self.agv_ptr[i]), int(self.agv_ptr[i + 1])
+            terms = [(labels[a], 1.0) for a in range(lo, hi)]
+            bqm.add_linear_equality_constraint(terms, lam1, -1.0)
+        for k in range(len(self.res_ptr) - 1):
+            members = self.res_cand[self.res_ptr[k] : self.res_ptr[k + 1]]
+            bqm.add_linear_equality_constraint(
+                [(labels[int(a)], 1.0) for a in members], lam2, -1.0
+            )
+        return bqm
+
+    def ilp(self) -> IlpData:
+        """The paper's linear programme as sparse matrices (maximise c·x)."""
+        from scipy.sparse import csr_matrix
+
+        A, n = self.num_variables, self.num_agvs
+        a_eq = csr_matrix(
+            (np.ones(A), (self.cand_agv, np.arange(A))), shape=(n, A), dtype=float
+        )
+        m = len(self.res_ptr) - 1
+        rows = np.repeat(np.arange(m), np.diff(self.res_ptr))
+        a_ub = csr_matrix((np.ones(len(self.res_cand)), (rows, self.res_cand)), shape=(m, A))
+        return IlpData(self.weights.astype(float), a_eq, a_ub)
+
+    # -- decoding ------------------------------------------------------------------------------
+
+    def choice_from_sample(self, sample, labelled: bool = False) -> np.ndarray | None:
+        """Per-AGV chosen candidate index (global), or None if the sample is not one-hot."""
+        x = np.array(
+            [sample[self.var(a) if labelled else a] for a in range(self.num_variables)],
+            dtype=np.int8,
+        )
+        return self.choice_from_vector(x)
+
+    def choice_from_vector(self, x: np.ndarray) -> np.ndarray | None:
+        counts = np.bincount(self.cand_agv[x > 0], minlength=self.num_agvs)
+        if self.num_agvs and (counts != 1).any():
+            return None
+        return np.flatnonzero(x > 0)
+
+    def is_feasible(self, choice: np.ndarray) -> bool:
+        """One candidate per AGV and no conflicting pair chosen."""
+        if len(choice) != self.num_agvs:
+            return False
+        if (self.cand_agv[choice] != np.arange(self.num_agvs)).any():
+            return False
+        if not len(self.conflicts):
+            return True
+        x = np.zeros(self.num_variables, dtype=bool)
+        x[choice] = True
+        return not (x[self.conflicts[:, 0]] & x[self.conflicts[:, 1]]).any()
+
+    def objective(self, choice: np.ndarray) -> float:
+        return float(self.weights[choice].sum())
+
+    def energy(self, choice: np.ndarray) -> float:
+        """QUBO energy of a per-AGV choice (equals −objective when feasible)."""
+        x = np.zeros(self.num_variables)
+        x[choice] = 1
+        return self.energy_of_vector(x)
+
+    def energy_of_vector(self, x: np.ndarray) -> float:
+        lam1, lam2 = self.penalties
+        e = -float(self.weights @ x)
+        cnt = np.bincount(self.cand_agv, weights=x, minlength=self.num_agvs)
+        e += float((lam1 * (cnt - 1.0) ** 2).sum())
+        if len(self.conflicts):
+            e += float(
+                (lam2[self.cand_agv[self.conflicts[:, 0]]]
+                 * x[self.conflicts[:, 0]] * x[self.conflicts[:, 1]]).sum()
+            )
+        return e
+
+    def hold_choice(self) -> np.ndarray:
+        """Everyone holds (μ = 0): feasible whenever the snapshot is separated."""
+        return self.agv_ptr[:-1].copy()
+
+    def trajectories(self, choice: np.ndarray) -> np.ndarray:
+        return self.positions[choice]
+
+
+def build_problem(
+    cells: CellGraph, snapshot: FleetSnapshot, config: PlanningConfig
+) -> RouteProblem:
+    """Candidates, weights and conflicts for one cycle.
+
+    Raises:
+        UnsafeSnapshotError: the snapshot's AGVs are already closer than the safety distance.
+        ValueError: a path cell is not on the plant.
+    """
+    return RouteProblem(cells, snapshot, config)

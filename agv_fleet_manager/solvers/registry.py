@@ -1,0 +1,71 @@
+"""Backends registered by name (DESIGN.md §3). Entries name a module and class, so listing the
+registry imports no optional library; an unknown name is a ValueError listing the known ones."""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+
+from .base import Availability, Backend
+
+
+@dataclass(frozen=True)
+class BackendEntry:
+    name: str
+    module: str
+    cls: str
+    doc: str
+
+
+_REGISTRY: dict[str, BackendEntry] = {}
+
+
+def register(name: str, module: str, cls: str, doc: str) -> None:
+    if name in _REGISTRY:
+        raise ValueError(f"backend {name!r} is already registered")
+    _REGISTRY[name] = BackendEntry(name, module, cls, doc)
+
+
+register("sa", "agv_fleet_manager.solvers.sa", "SimulatedAnnealingBackend",
+         "simulated annealing on the QUBO (dwave-samplers; dwave-neal is its old name)")
+register("neal", "agv_fleet_manager.solvers.sa", "SimulatedAnnealingBackend",
+         "alias of 'sa' (dwave-neal's SimulatedAnnealingSampler is the same class)")
+register("exact", "agv_fleet_manager.solvers.exact", "ExactBackend",
+         "brute force on the QUBO per conflict component (dimod ExactSolver), tiny problems")
+register("highs", "agv_fleet_manager.solvers.ilp", "HighsBackend",
+         "the ILP with HiGHS (highspy), proves optimality")
+register("cpsat", "agv_fleet_manager.solvers.ilp", "CpSatBackend",
+         "the ILP with OR-Tools CP-SAT, proves optimality")
+register("gurobi", "agv_fleet_manager.solvers.ilp", "GurobiBackend",
+         "the ILP with Gurobi (gurobipy; the pip licence stops at 2000 variables/constraints)")
+register("greedy", "agv_fleet_manager.solvers.greedy", "GreedyBackend",
+         "greedy in priority order from everyone holding (no optimisation; always feasible)")
+
+
+def backend_names() -> list[str]:
+    return sorted(_REGISTRY)
+
+
+def describe() -> dict[str, str]:
+    return {n: e.doc for n, e in sorted(_REGISTRY.items())}
+
+
+def get_backend(name: str, **options) -> Backend:
+    """A new backend instance by registry name.
+
+    Raises:
+        ValueError: unknown name (the message lists the known ones).
+        TypeError: an option the backend does not take.
+    """
+    if not isinstance(name, str) or name not in _REGISTRY:
+        raise ValueError(f"unknown solver backend {name!r}; known: {', '.join(backend_names())}")
+    entry = _REGISTRY[name]
+    cls = getattr(importlib.import_module(entry.module), entry.cls)
+    backend = cls(**options)
+    backend.name = name
+    return backend
+
+
+def availability(name: str) -> Availability:
+    """Whether backend ``name`` can run here, and if not, why."""
+    return get_backend(name).availability()

@@ -1,0 +1,34 @@
+"""ament_python package agv_fleet_manager (installs like any ROS 2 Python package)."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "agv_fleet_manager"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config/plants", glob("config/plants/*.yaml")),
+        ("share/" + package_name + "/config/params", glob("config/params/*.yaml")),
+        ("share/" + package_name + "/launch", glob("launch/*.py")),
+    ],
+    package_data={package_name: ["data/*.yaml"]},
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="agv_fleet_manager developers",
+    maintainer_email="agv-fleet-manager@example.org",
+    description="Collision-free AGV fleet control by QUBO/ILP route selection "
+    "(Ohzeki et al. 2019) as a ROS 2 package",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            "agv-fleet = agv_fleet_manager.cli:main",
+        ],
+    },
+)
