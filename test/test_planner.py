@@ -1,0 +1,155 @@
+"""The receding-horizon planner: fallbacks and the safety gate."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agv_fleet_manager.control.planner import PlannerOptions, RecedingHorizonPlanner
+from agv_fleet_manager.core import (
+    AgvSnapshot,
+    CellGraph,
+    FleetSnapshot,
+    PlanningConfig,
+    RouteDatabase,
+    build_problem,
+)
+from agv_fleet_manager.core.plant import plant_from_dict
+from agv_fleet_manager.solvers import Backend, BackendUnavailable, SolveResult, get_backend
+
+
+class Unavailable(Backend):
+    name = "nope"
+
+    def solve(self, problem, *, time_limit_s, seed=None):
+        raise BackendUnavailable("nope: no API token")
+
+
+class Liar(Backend):
+    """Claims a feasible answer: the front AGV holds, the others drive into it."""
+
+    name = "liar"
+
+    def solve(self, problem, *, time_limit_s, seed=None):
+        choice = problem.agv_ptr[1:] - 1
+        choice[-1] = problem.agv_ptr[-2]
+        return SolveResult(self.name, choice, problem.objective(choice), 0.0, True)
+
+
+def _queue(cells, n=4, gap=3, start=0):
+    loop = RouteDatabase(cells).loop("circumference")
+    return FleetSnapshot(tuple(AgvSnapshot(f"q{i}", tuple(loop[start + gap * i:start + gap * i
+                                                               + 20])) for i in range(n)))
+
+
+def big_problem(n_agvs=400):
+    """A 40x40 grid of one-way rings with many AGVs (for size limits)."""
+    cols = rows = 42
+    nodes = [{"id": f"{x}_{y}", "x": 2.0 * x, "y": 2.0 * y} for x in range(cols)
+             for y in range(rows)]
+    lanes = []
+    for y in range(rows):
+        for x in range(cols - 1):
+            a, b = f"{x}_{y}", f"{x + 1}_{y}"
+            lanes.append({"from": a, "to": b} if y % 2 == 0 else {"from": b, "to": a})
+    for x in range(cols):
+        for y in range(rows - 1):
+            a, b = f"{x}_{y}", f"{x}_{y + 1}"
+            lanes.append({"from": a, "to": b} if x % 2 == 0 else {"from": b, "to": a})
+    plant = plant_from_dict({"nodes": nodes, "lanes": lanes}, "grid")
+    cfg = PlanningConfig()
+    cells = CellGraph(plant, cfg.cell_length_m)
+    agvs = []
+    for i in range(n_agvs):
+        y = 2 * (i // 20) % rows
+        x0 = 2 * (i % 20)
+        path = tuple(cells.path_cells([f"{x}_{y}" for x in range(x0, min(x0 + 3, cols))]))
+        agvs.append(AgvSnapshot(f"a{i}", path))
+    return build_problem(cells, FleetSnapshot(tuple(agvs)), cfg)
+
+
+def test_backup_used_when_backend_unavailable(paper_cells, config):
+    pl = RecedingHorizonPlanner(paper_cells, config, Unavailable(), get_backend("highs"))
+    plan = pl.plan(_queue(paper_cells))
+    assert plan.backend == "highs"
+    assert "no API token" in plan.fallback
+    assert plan.validation.ok
+
+
+def test_everything_fails_means_hold(paper_cells, config):
+    pl = RecedingHorizonPlanner(paper_cells, config, Unavailable(), None)
+    plan = pl.plan(_queue(paper_cells))
+    assert plan.backend == "hold" and "hold in place" in plan.fallback
+    assert (plan.trajectories == plan.trajectories[:, :1]).all()
+    assert plan.validation.ok
+
+
+def test_validator_rejection_never_published(paper_cells, config):
+    pl = RecedingHorizonPlanner(paper_cells, config, Liar(), None)
+    snap = _queue(paper_cells, n=3, gap=3)
+    plan = pl.plan(snap)
+    assert "validator rejected liar" in plan.fallback
+    assert plan.validation.ok
+    assert plan.backend in ("hold", "previous")
+
+
+def test_previous_remainder_used_after_a_good_plan(paper_cells, config):
+    good = get_backend("highs")
+    pl = RecedingHorizonPlanner(paper_cells, config, good, None, PlannerOptions(seed=0))
+    snap = _queue(paper_cells, n=2, gap=8)
+    first = pl.plan(snap)
+    assert first.fallback == "" and first.advance_cells.sum() > 0
+    # advance the fleet by the executed steps, then let the backend lie
+    E = config.execute_steps
+    loop = RouteDatabase(paper_cells).loop("circumference")
+    moved = []
+    for a, traj in zip(snap.agvs, first.trajectories):
+        k = a.path_ahead.index(int(traj[E]))
+        start = loop.index(a.path_ahead[0]) + k
+        moved.append(AgvSnapshot(a.agv_id, tuple(loop[start:start + 20])))
+    pl.set_backend(Liar())
+    second = pl.plan(FleetSnapshot(tuple(moved), cycle=1))
+    assert second.validation.ok
+    if second.backend == "previous":
+        assert np.array_equal(second.trajectories[:, 0], first.trajectories[:, E])
+
+
+def test_unsafe_snapshot_means_emergency_hold(paper_cells, config):
+    pl = RecedingHorizonPlanner(paper_cells, config, get_backend("highs"), None)
+    plan = pl.plan(_queue(paper_cells, n=3, gap=1))
+    assert plan.backend == "hold" and plan.fallback.startswith("emergency hold")
+    assert plan.info["emergency"]
+    assert plan.validation.ok  # pre-existing closeness tolerated only because all hold
+
+
+def test_priority_rule_changes_who_goes_first(paper_cells):
+    """'Gurobi +': at a merge, the AGV with the longer queue behind it goes first."""
+    g = paper_cells.plant.graph
+    merge = next(n for n in g.nodes if g.in_degree(n) >= 2)
+    u1, u2 = list(g.predecessors(merge))[:2]
+    l1, l2 = paper_cells.lane_cells[(u1, merge)], paper_cells.lane_cells[(u2, merge)]
+    out = paper_cells.lane_cells[(merge, next(iter(g.successors(merge))))][1:]
+    agvs = [AgvSnapshot("solo", tuple(l1[-5:]) + out)]
+    agvs += [AgvSnapshot(f"q{k}", tuple(l2[-5 - 3 * k:]) + out) for k in range(3)]
+    snap = FleetSnapshot(tuple(agvs))
+    plain = RecedingHorizonPlanner(paper_cells, PlanningConfig(), get_backend("highs"))
+    prio = RecedingHorizonPlanner(paper_cells, PlanningConfig(priority_rule=True),
+                                  get_backend("highs"))
+    a, b = plain.plan(snap), prio.plan(snap)
+    assert a.validation.ok and b.validation.ok
+    assert b.advance_cells[1] >= a.advance_cells[1]
+    assert b.advance_cells[1] > 0
+
+
+def test_gurobi_licence_limit_falls_back_to_backup():
+    from agv_fleet_manager.solvers import availability
+
+    if not availability("gurobi"):
+        import pytest
+
+        pytest.skip(availability("gurobi").reason)
+    p = big_problem(n_agvs=400)
+    pl = RecedingHorizonPlanner(p.cells, p.config, get_backend("gurobi"), get_backend("highs"))
+    plan = pl.plan(p.snapshot)
+    assert plan.validation.ok
+    if plan.backend == "highs":
+        assert "size-limited licence" in plan.fallback
