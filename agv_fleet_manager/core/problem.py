@@ -108,17 +108,25 @@ class RouteProblem:
         base = np.array([float(a.priority) for a in snap.agvs])
         if not cfg.priority_rule:
             return base
-        # Followers of AGV i: AGVs whose path ahead (within the lookahead) runs through i's
-        # cell. One dict lookup per path cell: no all-pairs comparison.
+        # Followers of AGV i: the queue behind it. Each AGV's leader is the first AGV its path
+        # ahead (within the lookahead) runs into: one dict lookup per path cell, no all-pairs
+        # comparison. Then every AGV counts once for each leader up its chain.
         at = {a.cell: i for i, a in enumerate(snap.agvs)}
         look = max(1, int(round(cfg.follower_lookahead_m / cfg.cell_length_m)))
-        followers = np.zeros(len(snap.agvs))
+        leader = np.full(len(snap.agvs), -1)
         for j, a in enumerate(snap.agvs):
             for c in a.path_ahead[1 : look + 1]:
                 i = at.get(c)
                 if i is not None and i != j:
-                    followers[i] += 1
+                    leader[j] = i
                     break
+        followers = np.zeros(len(snap.agvs))
+        for j in range(len(snap.agvs)):
+            i, seen = leader[j], {j}
+            while i >= 0 and i not in seen:  # a loop of AGVs counts each once
+                followers[i] += 1
+                seen.add(i)
+                i = leader[i]
         return base * (1.0 + cfg.priority_gain * followers)
 
     def _check_snapshot_separated(self) -> None:
