@@ -285,19 +285,27 @@ class RouteProblem:
             λ1 > W + w_max;
           * if every AGV has exactly one candidate but two conflict, f(q) ≥ −W + λ2 > f* when
             λ2 > W.
+        Any feasible assignment G gives OPT ≥ Σ w(G), so "W" above may be replaced by the gap
+        W − Σ w(G): we take G from the greedy repair (everyone holds, then each AGV takes its
+        largest advance that conflicts with nobody), per component. Where AGVs are free, G is
+        the optimum and the penalties shrink to λ2 = 1, λ1 = w_max + 1: a low barrier between
+        the candidates of one AGV, which annealers need.
+
         A bound of one largest gain (λ > w_max) is not enough in general: leaving one AGV
-        unassigned can free a whole queue of followers at once. We use λ2 = W + 1 and
-        λ1 = W + w_max + 1, with W taken per component, so penalties stay small where AGVs
-        are apart.
+        unassigned can free a whole queue of followers at once. We use λ2 = W − G + 1 and
+        λ1 = W − G + w_max + 1 per component.
         """
         n = self.num_agvs
         wmax_agv = np.zeros(n)
         if self.num_variables:
             np.maximum.at(wmax_agv, self.cand_agv, self.weights)
         W = np.bincount(self.components, weights=wmax_agv, minlength=n)
+        greedy = greedy_repair(self, self.hold_choice(), np.arange(n), None) if n else []
+        G = np.bincount(self.components, weights=self.weights[greedy], minlength=n)
         wm = np.zeros(n)
         np.maximum.at(wm, self.components, wmax_agv)
-        lam2 = W[self.components] + 1.0
+        gap = np.maximum(W - G, 0.0)
+        lam2 = gap[self.components] + 1.0
         lam1 = lam2 + wm[self.components]
         return lam1, lam2
 
@@ -437,6 +445,51 @@ class RouteProblem:
 
     def trajectories(self, choice: np.ndarray) -> np.ndarray:
         return self.positions[choice]
+
+
+def conflict_lists(problem: RouteProblem) -> tuple[np.ndarray, np.ndarray]:
+    """CSR adjacency of the conflict graph over candidates."""
+    A = problem.num_variables
+    c = problem.conflicts
+    if not len(c):
+        return np.zeros(A + 1, np.int64), np.empty(0, np.int64)
+    both = np.concatenate([c, c[:, ::-1]])
+    both = both[np.argsort(both[:, 0], kind="stable")]
+    ptr = np.searchsorted(both[:, 0], np.arange(A + 1))
+    return ptr, both[:, 1]
+
+
+def greedy_repair(problem: RouteProblem, choice: np.ndarray, agvs, hint: np.ndarray | None
+                  ) -> np.ndarray:
+    """Feasible assignment for ``agvs``, the other AGVs keeping ``choice``.
+
+    Start with ``agvs`` holding (feasible when the snapshot is separated and ``choice`` is
+    feasible); then, highest priority first, give each AGV the largest advance — the one the
+    hint sample chose if it fits, else the largest that conflicts with nobody's current choice.
+    Feasibility holds after every step, so the result is feasible.
+    """
+    choice = choice.copy()
+    agvs = np.asarray(agvs, dtype=np.int64)
+    choice[agvs] = problem.agv_ptr[agvs]
+    ptr, nbr = conflict_lists(problem)
+    chosen = np.zeros(problem.num_variables, dtype=bool)
+    chosen[choice] = True
+    order = sorted(agvs.tolist(), key=lambda i: (-problem.priority[i], i))
+    for i in order:
+        lo, hi = int(problem.agv_ptr[i]), int(problem.agv_ptr[i + 1])
+        prefs = list(range(hi - 1, lo - 1, -1))
+        if hint is not None:
+            picked = [a for a in range(lo, hi) if hint[a]]
+            if len(picked) == 1:
+                prefs.remove(picked[0])
+                prefs.insert(0, picked[0])
+        chosen[choice[i]] = False
+        for a in prefs:
+            if not chosen[nbr[ptr[a] : ptr[a + 1]]].any():
+                choice[i] = a
+                break
+        chosen[choice[i]] = True
+    return choice
 
 
 def build_problem(

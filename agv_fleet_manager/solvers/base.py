@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.problem import RouteProblem
+from ..core.problem import RouteProblem, conflict_lists, greedy_repair
 
 
 class BackendError(RuntimeError):
@@ -224,46 +224,5 @@ def decode_samples(problem: RouteProblem, X: np.ndarray, name: str) -> SolveResu
     )
 
 
-def conflict_lists(problem: RouteProblem) -> tuple[np.ndarray, np.ndarray]:
-    """CSR adjacency of the conflict graph over candidates."""
-    A = problem.num_variables
-    c = problem.conflicts
-    if not len(c):
-        return np.zeros(A + 1, np.int64), np.empty(0, np.int64)
-    both = np.concatenate([c, c[:, ::-1]])
-    both = both[np.argsort(both[:, 0], kind="stable")]
-    ptr = np.searchsorted(both[:, 0], np.arange(A + 1))
-    return ptr, both[:, 1]
-
-
-def greedy_repair(problem: RouteProblem, choice: np.ndarray, agvs, hint: np.ndarray | None
-                  ) -> np.ndarray:
-    """Feasible assignment for ``agvs``, the other AGVs keeping ``choice``.
-
-    Start with ``agvs`` holding (feasible when the snapshot is separated and ``choice`` is
-    feasible); then, highest priority first, give each AGV the largest advance — the one the
-    hint sample chose if it fits, else the largest that conflicts with nobody's current choice.
-    Feasibility holds after every step, so the result is feasible.
-    """
-    choice = choice.copy()
-    agvs = np.asarray(agvs, dtype=np.int64)
-    choice[agvs] = problem.agv_ptr[agvs]
-    ptr, nbr = conflict_lists(problem)
-    chosen = np.zeros(problem.num_variables, dtype=bool)
-    chosen[choice] = True
-    order = sorted(agvs.tolist(), key=lambda i: (-problem.priority[i], i))
-    for i in order:
-        lo, hi = int(problem.agv_ptr[i]), int(problem.agv_ptr[i + 1])
-        prefs = list(range(hi - 1, lo - 1, -1))
-        if hint is not None:
-            picked = [a for a in range(lo, hi) if hint[a]]
-            if len(picked) == 1:
-                prefs.remove(picked[0])
-                prefs.insert(0, picked[0])
-        chosen[choice[i]] = False
-        for a in prefs:
-            if not chosen[nbr[ptr[a] : ptr[a + 1]]].any():
-                choice[i] = a
-                break
-        chosen[choice[i]] = True
-    return choice
+# The repair is model-level (the penalties use it too); it lives in the core.
+__all__ = ["conflict_lists", "greedy_repair"]

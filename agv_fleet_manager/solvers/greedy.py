@@ -8,7 +8,8 @@ import time
 
 import numpy as np
 
-from .base import Backend, SolveResult, check_seed, check_time_limit, empty_result, greedy_repair
+from ..core.problem import greedy_repair
+from .base import Backend, SolveResult, check_seed, check_time_limit, empty_result
 
 
 class GreedyBackend(Backend):

@@ -1,0 +1,292 @@
+"""``da``: a Digital-Annealer-style sampler of the QUBO, written in numpy.
+
+What follows Aramon et al. 2019 ("Physics-inspired optimization for quadratic unconstrained
+problems using a Digital Annealer", Frontiers in Physics 7:48):
+
+* **Parallel trial.** Every step evaluates *all* candidate moves of a replica at once, accepts
+  each independently with the Metropolis probability min(1, exp(−β(ΔE − E_off))), and applies
+  one of the accepted moves chosen uniformly at random. Picking uniformly among the accepted
+  moves needs one random number per move: with v_k = u_k / p_k (u_k uniform, p_k the
+  acceptance probability), move k is accepted iff v_k < 1, and the accepted v_k are i.i.d.
+  uniform on [0, 1), so the smallest is a uniform pick among them. We draw e_k = −log u_k
+  (standard exponential) and take the smallest score_k = β·max(0, ΔE_k − E_off) − e_k;
+  it is accepted iff it is negative.
+* **Dynamic offset.** When a step accepts no move, the energy offset E_off grows by
+  ``offset_increment``, which raises every acceptance probability; it is reset to 0 after an
+  accepted move (the paper's escape from local minima).
+* **Local fields.** Each replica keeps the local field of every variable, so ΔE of a move costs
+  O(1) and an accepted move updates the fields with rows of the coupling matrix.
+* **Annealing mode**, geometric β schedule; many independent runs ("replicas") are vectorised
+  over a leading axis, all seeded from one ``numpy.random.Generator``.
+
+What differs:
+
+* **Moves are one-hot preserving.** The paper (and the first-generation hardware) flips single
+  bits. Here a move is "AGV i switches from its current candidate μ to candidate ν" — a pair
+  flip that keeps Σ_μ q_iμ = 1, much like the "1-way 1-hot" constraint mode of Fujitsu's
+  second-generation DA. Replicas start from everyone holding (feasible) and never leave the
+  one-hot manifold, so the λ1 terms are constant there and only progress and collision terms
+  (λ2) drive the search; within-group couplings drop out of the fields (they add 0 on the
+  manifold). Energies are those of :meth:`RouteProblem.bqm` throughout.
+* **One accepted move per conflict component per step** (``moves="component"``, default).
+  No QUBO term couples two components, so this is exactly one independent DA run per
+  component, all stepping at once; the hardware accepts one flip per step for the whole
+  problem (``moves="one"`` reproduces that). With 150 AGVs the hardware rule moves a given
+  12-AGV component about once in 12 steps; per-component trials make the number of steps
+  depend on the largest component instead of the fleet size.
+* **Best state per component.** Each replica returns, per component, the lowest-energy state
+  it visited (the hardware returns the best state of the run). Components being independent,
+  their union is a state whose energy is the sum of the per-component minima.
+* No parallel-tempering mode (the paper's PT-DA) and no replica exchange.
+* Fields are float32 by default (the hardware uses integers); the returned samples are
+  re-scored exactly by the shared decoder.
+* The temperature range comes from the progress weights (see :class:`DigitalAnnealerBackend`)
+  rather than the paper's hand-tuned values.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from .base import QuboBackend, check_seed
+
+
+def _positive_int(name: str, val) -> int:
+    if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
+        raise ValueError(f"da: {name} must be an integer >= 1, got {val!r}")
+    return int(val)
+
+
+class _Model:
+    """The QUBO in padded group layout.
+
+    Internal AGV order is sorted by conflict component (``perm``), so each component's slots
+    are contiguous; slot ``j·M + μ`` holds candidate μ of internal AGV j (M: largest group).
+    Cross-group couplings are a CSR matrix whose rows are candidates and columns are slots.
+    """
+
+    def __init__(self, problem, dtype, per_component: bool):
+        bqm = problem.bqm()
+        A, n = problem.num_variables, problem.num_agvs
+        lin, (ir, ic, qv), offset = bqm.to_numpy_vectors(variable_order=list(range(A)))
+        grp, ptr = problem.cand_agv, problem.agv_ptr
+        M = int(np.diff(ptr).max())
+        comp = problem.components if per_component else np.zeros(n, np.int64)
+        self.perm = np.argsort(comp, kind="stable")  # internal AGV j = problem AGV perm[j]
+        inv = np.empty(n, np.int64)
+        inv[self.perm] = np.arange(n)
+        self.n, self.M, self.A = n, M, A
+        self.cand_base = ptr[:-1][self.perm]  # global index of μ = 0, per internal AGV
+        self.slot = inv[grp] * M + (np.arange(A) - ptr[grp])
+        # Segments (components) over internal AGVs and over slots.
+        comp_sorted = comp[self.perm]
+        starts = np.flatnonzero(np.r_[True, comp_sorted[1:] != comp_sorted[:-1]])
+        self.seg_agv_start = starts
+        self.seg_agv_len = np.diff(np.r_[starts, n])
+        self.seg_of_agv = np.repeat(np.arange(len(starts)), self.seg_agv_len)
+        self.seg_slot_start = starts * M
+        self.seg_slot_len = self.seg_agv_len * M
+        h = np.full(n * M, np.inf, dtype=dtype)  # padding slots are never valid moves
+        h[self.slot] = lin
+        self.h_pad = h
+        keep = grp[ir] != grp[ic]  # within a group: 0 on the manifold
+        from scipy.sparse import csr_matrix
+
+        r = np.concatenate([ir[keep], ic[keep]])
+        c = np.concatenate([ic[keep], ir[keep]])
+        v = np.concatenate([qv[keep], qv[keep]])
+        m = csr_matrix((v, (r, self.slot[c])), shape=(A, n * M))
+        m.sum_duplicates()
+        self.indptr = m.indptr.astype(np.int64)
+        self.indices = m.indices.astype(np.int64)
+        self.data = m.data.astype(dtype)
+        self._lin, self._q, self._offset = lin, (ir, ic, qv), offset
+
+    def field(self, rows: np.ndarray) -> np.ndarray:
+        """Local fields ``h + Σ_{j ∈ rows} J[j]`` of the state with candidates ``rows`` set."""
+        f = self.h_pad.astype(np.float64)
+        for j in rows:
+            lo, hi = self.indptr[j], self.indptr[j + 1]
+            f[self.indices[lo:hi]] += self.data[lo:hi]
+        return f.astype(self.h_pad.dtype)
+
+    def segment_energies(self, x: np.ndarray) -> np.ndarray:
+        """Exact energy per segment of a 0/1 vector (float64); the constant goes to segment 0."""
+        ir, ic, qv = self._q
+        seg_of_cand = self.seg_of_agv[self.slot // self.M]
+        S = len(self.seg_agv_start)
+        e = np.bincount(seg_of_cand, weights=self._lin * x, minlength=S)
+        e += np.bincount(seg_of_cand[ir], weights=qv * x[ir] * x[ic], minlength=S)
+        e[0] += self._offset
+        return e
+
+    def add_rows(self, F: np.ndarray, reps: np.ndarray, rows: np.ndarray, sign: float) -> None:
+        """``F[reps[j]] += sign · J[rows[j]]`` for every j; callers guarantee that rows with the
+        same replica touch disjoint columns (they lie in different segments)."""
+        lo = self.indptr[rows]
+        lens = self.indptr[rows + 1] - lo
+        tot = int(lens.sum())
+        if tot == 0:
+            return
+        idx = np.repeat(lo, lens) + np.arange(tot) - np.repeat(np.cumsum(lens) - lens, lens)
+        F[np.repeat(reps, lens), self.indices[idx]] += sign * self.data[idx]
+
+
+class DigitalAnnealerBackend(QuboBackend):
+    """Parallel-trial annealing with a dynamic offset over many replicas (numpy only).
+
+    Args:
+        num_replicas: independent runs, vectorised; each gives one sample.
+        num_steps: trial steps per run (each step evaluates every move of every replica).
+            Default: ``steps_per_agv`` × AGVs of the largest segment (the largest conflict
+            component, or the whole fleet with ``moves="one"``), at least ``min_steps``.
+        steps_per_agv, min_steps: the default step count.
+        moves: ``"component"`` (one accepted move per conflict component per step) or
+            ``"one"`` (one per replica per step, as the hardware does).
+        beta_range: (β_start, β_end) in 1/energy units. Default from the progress weights:
+            β_start = ln 2 / w_max (an uphill move of the largest progress weight is accepted
+            half the time) and β_end = ln(100·m) / g, m the moves tried per segment and step,
+            g the smallest weight gap (an uphill move of g is accepted in about 1 step of 100).
+        offset_increment: E_off growth per step with no accepted move; default g / 4.
+        dtype: float dtype of the fields ("float32" or "float64").
+        check_every: steps between time-limit checks.
+    """
+
+    requires = None
+
+    def __init__(self, num_replicas: int = 64, num_steps: int | None = None,
+                 steps_per_agv: int = 40, min_steps: int = 200, moves: str = "component",
+                 beta_range: tuple[float, float] | None = None,
+                 offset_increment: float | None = None, dtype: str = "float32",
+                 check_every: int = 25):
+        super().__init__()
+        self.num_replicas = _positive_int("num_replicas", num_replicas)
+        self.num_steps = None if num_steps is None else _positive_int("num_steps", num_steps)
+        self.steps_per_agv = _positive_int("steps_per_agv", steps_per_agv)
+        self.min_steps = _positive_int("min_steps", min_steps)
+        self.check_every = _positive_int("check_every", check_every)
+        if moves not in ("component", "one"):
+            raise ValueError(f"da: moves must be 'component' or 'one', got {moves!r}")
+        self.moves = moves
+        if beta_range is not None:
+            b0, b1 = (float(b) for b in beta_range)
+            if not (0 < b0 <= b1 and math.isfinite(b1)):
+                raise ValueError(f"da: beta_range must be 0 < start <= end, got {beta_range!r}")
+            beta_range = (b0, b1)
+        self.beta_range = beta_range
+        if offset_increment is not None and not (float(offset_increment) >= 0):
+            raise ValueError(f"da: offset_increment must be >= 0, got {offset_increment!r}")
+        self.offset_increment = offset_increment
+        if dtype not in ("float32", "float64"):
+            raise ValueError(f"da: dtype must be 'float32' or 'float64', got {dtype!r}")
+        self.dtype = np.dtype(dtype)
+
+    # -- schedule ------------------------------------------------------------------------------
+
+    @staticmethod
+    def weight_scales(problem) -> tuple[float, float]:
+        """(w_max, g): the largest progress weight and the smallest positive weight gap within
+        one AGV's candidates (1.0 where there is none)."""
+        w = problem.weights.astype(float)
+        gaps = []
+        for i in range(problem.num_agvs):
+            ws = np.unique(w[problem.agv_ptr[i] : problem.agv_ptr[i + 1]])
+            if len(ws) > 1:
+                gaps.append(float(np.diff(ws).min()))
+        g = min(gaps) if gaps else 1.0
+        return max(float(w.max()) if len(w) else 0.0, g), g
+
+    def schedule(self, problem, largest_segment_agvs: int) -> tuple[float, float, float, int]:
+        """(β_start, β_end, offset_increment, num_steps) for ``problem``."""
+        wmax, g = self.weight_scales(problem)
+        moves = largest_segment_agvs * max(1, int(np.diff(problem.agv_ptr).max()) - 1)
+        if self.beta_range is None:
+            b0 = math.log(2.0) / wmax
+            b1 = max(b0, math.log(100.0 * max(moves, 1)) / g)
+        else:
+            b0, b1 = self.beta_range
+        inc = g / 4.0 if self.offset_increment is None else float(self.offset_increment)
+        steps = self.num_steps or max(self.min_steps, self.steps_per_agv * largest_segment_agvs)
+        return b0, b1, inc, steps
+
+    # -- sampling ------------------------------------------------------------------------------
+
+    def sample(self, problem, *, time_limit_s, seed):
+        t_end = time.perf_counter() + time_limit_s
+        rng = np.random.default_rng(check_seed(seed))
+        dt = self.dtype
+        m = _Model(problem, dt, self.moves == "component")
+        n, M, R = m.n, m.M, self.num_replicas
+        S = len(m.seg_agv_start)
+        b0, b1, inc, steps = self.schedule(problem, int(m.seg_agv_len.max()))
+        betas = np.geomspace(b0, b1, steps) if steps > 1 else np.array([b1])
+        # Start: everyone holds (μ = 0), the same in every replica.
+        cur = np.zeros((R, n), dtype=np.int64)  # μ of each internal AGV
+        x0 = np.zeros(m.A)
+        x0[problem.agv_ptr[:-1]] = 1.0
+        E = np.tile(m.segment_energies(x0), (R, 1))  # (R, S) energy per segment
+        best_E = E.copy()
+        best_cur = cur.copy()
+        F = np.tile(m.field(problem.agv_ptr[:-1]), (R, 1))  # (R, n·M); padding +inf
+        F3 = F.reshape(R, n, M)
+        e_off = np.zeros((R, S), dtype=dt)
+        seg_start, seg_len = m.seg_slot_start, m.seg_slot_len
+        slot_ids = np.arange(n * M)
+        inf = dt.type(np.inf)
+        accepted_total = 0
+        done = 0
+        for s in range(steps):
+            fcur = np.take_along_axis(F3, cur[:, :, None], axis=2)
+            dE = F3 - fcur  # ΔE of "AGV j switches to ν"; padding slots stay inf
+            np.put_along_axis(dE, cur[:, :, None], inf, axis=2)  # staying is not a move
+            dE = dE.reshape(R, n * M)
+            score = dE - (np.repeat(e_off, seg_len, axis=1) if S > 1 else e_off)
+            np.maximum(score, 0, out=score)
+            score *= dt.type(betas[s])
+            score -= rng.standard_exponential(score.shape, dtype=dt)
+            if S == 1:
+                k = np.argmin(score, axis=1)[:, None]
+                best = np.take_along_axis(score, k, axis=1)
+            else:
+                best = np.minimum.reduceat(score, seg_start, axis=1)  # (R, S)
+                hit = score == np.repeat(best, seg_len, axis=1)
+                k = np.minimum.reduceat(np.where(hit, slot_ids, n * M), seg_start, axis=1)
+            acc = best < 0  # (R, S)
+            e_off[~acc] += dt.type(inc)
+            if acc.any():
+                e_off[acc] = 0
+                reps, segs = np.nonzero(acc)
+                kk = k[reps, segs]
+                j, nu = np.divmod(kk, M)
+                old = m.cand_base[j] + cur[reps, j]
+                new = m.cand_base[j] + nu
+                E[reps, segs] += dE[reps, kk]
+                m.add_rows(F, reps, new, 1.0)
+                m.add_rows(F, reps, old, -1.0)
+                cur[reps, j] = nu
+                accepted_total += len(reps)
+                better = E < best_E - 1e-6
+                if better.any():
+                    best_E[better] = E[better]
+                    mask = better[:, m.seg_of_agv]
+                    best_cur[mask] = cur[mask]
+            done = s + 1
+            if done % self.check_every == 0 and time.perf_counter() >= t_end:
+                break
+        X = np.zeros((R, m.A), dtype=np.int8)
+        X[np.repeat(np.arange(R), n), (m.cand_base[None, :] + best_cur).ravel()] = 1
+        info = {
+            "num_replicas": R,
+            "num_steps": steps,
+            "steps_done": done,
+            "stopped_by_time": done < steps,
+            "segments": S,
+            "moves": self.moves,
+            "beta_range": (float(b0), float(b1)),
+            "offset_increment": float(inc),
+            "acceptance_rate": accepted_total / max(1, done * R * S),
+        }
+        return X, info
