@@ -206,9 +206,14 @@ class RouteProblem:
         ends = np.r_[starts[1:], len(key)] if len(key) else np.empty(0)
         cliques: list[np.ndarray] = []
         pairs: list[np.ndarray] = []
-        for s, e in zip(starts, ends):
-            if e - s < 2 or agv[s:e].min() == agv[s:e].max():
-                continue
+        if len(key):
+            multi = np.flatnonzero(
+                np.minimum.reduceat(agv, starts) != np.maximum.reduceat(agv, starts)
+            )
+        else:
+            multi = np.empty(0, np.int64)
+        for g in multi:
+            s, e = starts[g], ends[g]
             members = cand[s:e]
             cliques.append(members)
             ma = agv[s:e]

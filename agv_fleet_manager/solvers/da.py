@@ -54,6 +54,11 @@ import numpy as np
 from .base import QuboBackend, check_seed
 
 
+#: moves whose acceptance probability is below e^-_CUT (4e-8, under the resolution of a float32
+#: uniform) are treated as rejected without drawing a random number
+_CUT = 17.0
+
+
 def _positive_int(name: str, val) -> int:
     if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
         raise ValueError(f"da: {name} must be an integer >= 1, got {val!r}")
@@ -161,8 +166,12 @@ class DigitalAnnealerBackend(QuboBackend):
                  steps_per_agv: int = 40, min_steps: int = 200, moves: str = "component",
                  beta_range: tuple[float, float] | None = None,
                  offset_increment: float | None = None, dtype: str = "float32",
-                 check_every: int = 25):
+                 check_every: int = 25, mode: str = "anneal", num_temperatures: int = 8):
         super().__init__()
+        if mode not in ("anneal", "pt"):
+            raise ValueError(f"da: mode must be 'anneal' or 'pt', got {mode!r}")
+        self.mode = mode
+        self.num_temperatures = _positive_int("num_temperatures", num_temperatures)
         self.num_replicas = _positive_int("num_replicas", num_replicas)
         self.num_steps = None if num_steps is None else _positive_int("num_steps", num_steps)
         self.steps_per_agv = _positive_int("steps_per_agv", steps_per_agv)
@@ -219,67 +228,105 @@ class DigitalAnnealerBackend(QuboBackend):
         rng = np.random.default_rng(check_seed(seed))
         dt = self.dtype
         m = _Model(problem, dt, self.moves == "component")
-        n, M, R = m.n, m.M, self.num_replicas
-        S = len(m.seg_agv_start)
+        n, M, S = m.n, m.M, len(m.seg_agv_start)
+        nM = n * M
         b0, b1, inc, steps = self.schedule(problem, int(m.seg_agv_len.max()))
-        betas = np.geomspace(b0, b1, steps) if steps > 1 else np.array([b1])
+        Q = self.num_replicas  # runs, one sample each
+        L = self.num_temperatures if self.mode == "pt" else 1
+        R = Q * L  # replicas held at once
+        seg_of_agv = m.seg_of_agv
+        seg_of_slot = np.repeat(seg_of_agv, M)
+        seg_ids = np.arange(S)
+        if self.mode == "pt":
+            ladder = np.geomspace(b0, b1, L) if L > 1 else np.array([b1])
+            lev = np.broadcast_to(np.arange(L)[None, :, None], (Q, L, S)) + (
+                np.arange(Q) * L)[:, None, None]
+            lev = lev.copy()  # lev[q, l, c]: replica at level l of run q for segment c
+            beta_rs = np.repeat(np.tile(ladder, Q)[:, None], S, axis=1)  # (R, S)
+            betas = None
+        else:
+            betas = np.geomspace(b0, b1, steps) if steps > 1 else np.array([b1])
         # Start: everyone holds (μ = 0), the same in every replica.
         cur = np.zeros((R, n), dtype=np.int64)  # μ of each internal AGV
         x0 = np.zeros(m.A)
         x0[problem.agv_ptr[:-1]] = 1.0
-        E = np.tile(m.segment_energies(x0), (R, 1))  # (R, S) energy per segment
+        E = np.tile(m.segment_energies(x0), (R, 1))  # (R, S) exact energy per segment
         best_E = E.copy()
         best_cur = cur.copy()
         F = np.tile(m.field(problem.agv_ptr[:-1]), (R, 1))  # (R, n·M); padding +inf
         F3 = F.reshape(R, n, M)
-        e_off = np.zeros((R, S), dtype=dt)
-        seg_start, seg_len = m.seg_slot_start, m.seg_slot_len
-        slot_ids = np.arange(n * M)
+        e_off = np.zeros((R, S))
         inf = dt.type(np.inf)
         accepted_total = 0
+        swaps = 0
         done = 0
         for s in range(steps):
-            fcur = np.take_along_axis(F3, cur[:, :, None], axis=2)
-            dE = F3 - fcur  # ΔE of "AGV j switches to ν"; padding slots stay inf
-            np.put_along_axis(dE, cur[:, :, None], inf, axis=2)  # staying is not a move
-            dE = dE.reshape(R, n * M)
-            score = dE - (np.repeat(e_off, seg_len, axis=1) if S > 1 else e_off)
-            np.maximum(score, 0, out=score)
-            score *= dt.type(betas[s])
-            score -= rng.standard_exponential(score.shape, dtype=dt)
-            if S == 1:
-                k = np.argmin(score, axis=1)[:, None]
-                best = np.take_along_axis(score, k, axis=1)
+            if betas is not None:
+                beta_agv = dt.type(betas[s])
             else:
-                best = np.minimum.reduceat(score, seg_start, axis=1)  # (R, S)
-                hit = score == np.repeat(best, seg_len, axis=1)
-                k = np.minimum.reduceat(np.where(hit, slot_ids, n * M), seg_start, axis=1)
-            acc = best < 0  # (R, S)
-            e_off[~acc] += dt.type(inc)
+                beta_agv = beta_rs[:, seg_of_agv, None].astype(dt)  # (R, n, 1)
+            fcur = np.take_along_axis(F3, cur[:, :, None], axis=2)
+            dE = F3 - fcur  # ΔE of "internal AGV j switches to ν"; padding slots stay inf
+            np.put_along_axis(dE, cur[:, :, None], inf, axis=2)  # staying is not a move
+            # x = β·(ΔE − E_off); the move is accepted iff x < e, e ~ Exp(1).
+            x = dE * beta_agv
+            x -= (e_off[:, seg_of_agv, None] * beta_agv).astype(dt)
+            cand = np.flatnonzero(x < _CUT)
+            acc = rng.standard_exponential(len(cand), dtype=dt) > x.ravel()[cand]
+            moved = np.zeros((R, S), dtype=bool)
             if acc.any():
-                e_off[acc] = 0
-                reps, segs = np.nonzero(acc)
-                kk = k[reps, segs]
-                j, nu = np.divmod(kk, M)
+                ca = cand[acc]  # accepted moves, flat (replica, slot) order
+                r = ca // nM
+                g = r * S + seg_of_slot[ca - r * nM]  # non-decreasing: slots sorted by segment
+                starts = np.flatnonzero(np.r_[True, g[1:] != g[:-1]])
+                counts = np.diff(np.r_[starts, len(g)])
+                # One accepted move per (replica, segment), chosen uniformly.
+                pick = starts + (rng.random(len(starts)) * counts).astype(np.int64)
+                pick = np.minimum(pick, starts + counts - 1)
+                sel = ca[pick]
+                reps = r[pick]
+                segs = g[pick] - reps * S
+                j, nu = np.divmod(sel - reps * nM, M)
                 old = m.cand_base[j] + cur[reps, j]
                 new = m.cand_base[j] + nu
-                E[reps, segs] += dE[reps, kk]
+                E[reps, segs] += dE.ravel()[sel]
                 m.add_rows(F, reps, new, 1.0)
                 m.add_rows(F, reps, old, -1.0)
                 cur[reps, j] = nu
+                moved[reps, segs] = True
                 accepted_total += len(reps)
                 better = E < best_E - 1e-6
                 if better.any():
                     best_E[better] = E[better]
-                    mask = better[:, m.seg_of_agv]
+                    mask = better[:, seg_of_agv]
                     best_cur[mask] = cur[mask]
+            e_off[moved] = 0.0
+            e_off[~moved] += inc
+            if betas is None and L > 1:
+                # Replica exchange between neighbouring levels, per run and segment.
+                ls = np.arange(s % 2, L - 1, 2)
+                if len(ls):
+                    a, b = lev[:, ls, :], lev[:, ls + 1, :]
+                    d = (ladder[ls] - ladder[ls + 1])[None, :, None] * (
+                        E[a, seg_ids] - E[b, seg_ids])
+                    swap = np.log(rng.random(d.shape)) < d
+                    lev[:, ls, :] = np.where(swap, b, a)
+                    lev[:, ls + 1, :] = np.where(swap, a, b)
+                    beta_rs[lev, seg_ids] = ladder[None, :, None]
+                    swaps += int(swap.sum())
             done = s + 1
             if done % self.check_every == 0 and time.perf_counter() >= t_end:
                 break
-        X = np.zeros((R, m.A), dtype=np.int8)
-        X[np.repeat(np.arange(R), n), (m.cand_base[None, :] + best_cur).ravel()] = 1
+        # Per run and segment, the best state any of its replicas visited.
+        bE = best_E.reshape(Q, L, S)
+        src = np.argmin(bE, axis=1) + (np.arange(Q) * L)[:, None]  # (Q, S) replica
+        mu = best_cur[src[:, seg_of_agv], np.arange(n)[None, :]]  # (Q, n)
+        X = np.zeros((Q, m.A), dtype=np.int8)
+        X[np.repeat(np.arange(Q), n), (m.cand_base[None, :] + mu).ravel()] = 1
         info = {
-            "num_replicas": R,
+            "mode": self.mode,
+            "num_replicas": Q,
+            "num_temperatures": L,
             "num_steps": steps,
             "steps_done": done,
             "stopped_by_time": done < steps,
@@ -289,4 +336,6 @@ class DigitalAnnealerBackend(QuboBackend):
             "offset_increment": float(inc),
             "acceptance_rate": accepted_total / max(1, done * R * S),
         }
+        if self.mode == "pt":
+            info["swap_rate"] = swaps / max(1, done * Q * S * (L - 1) / 2)
         return X, info
