@@ -57,7 +57,8 @@ def measure(cells, cfg, snaps, name, optima, **options):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--plant", default="config/plants/paper_plant.yaml")
     ap.add_argument("--duration", type=float, default=1000.0)
     ap.add_argument("--backends", default="highs,cpsat,gurobi,sa,exact,greedy")

@@ -56,7 +56,8 @@ def _broken(mutate):
 @pytest.mark.parametrize(
     "mutate, where, words",
     [
-        (lambda d: d["lanes"].append({"from": "a", "to": "zz"}), "lanes[3].to", "unknown node 'zz'"),
+        (lambda d: d["lanes"].append({"from": "a", "to": "zz"}), "lanes[3].to",
+         "unknown node 'zz'"),
         (lambda d: d["nodes"].append({"id": "a", "x": 5, "y": 5}), "nodes[3].id", "duplicate"),
         (lambda d: d["nodes"].append({"id": "d", "x": 0, "y": 0}) or d["lanes"].append(
             {"from": "a", "to": "d"}), "lanes[3]", "zero-length"),

@@ -51,7 +51,8 @@ def test_candidates_are_prefixes(paper_cells, config):
         assert cand.cells == tuple(loop[min(t, a)] for t in range(6))
     assert list(p.weights) == [0, 1, 2, 3, 4, 5]
     # an inactive AGV only holds; a short path limits the advance
-    snap = FleetSnapshot((AgvSnapshot("a", loop[:12], active=False), AgvSnapshot("b", loop[20:23])))
+    snap = FleetSnapshot((AgvSnapshot("a", loop[:12], active=False),
+                          AgvSnapshot("b", loop[20:23])))
     p = build_problem(paper_cells, snap, config)
     assert list(np.diff(p.agv_ptr)) == [1, 3]
 

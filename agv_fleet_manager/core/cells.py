@@ -97,6 +97,7 @@ class CellGraph:
             moves.update(zip(seq, seq[1:]))
         self.directed_moves: frozenset[tuple[CellId, CellId]] = frozenset(moves)
         self._balls: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._approaches: dict = {}
         self._kdtree = None
 
     # -- geometry helpers ---------------------------------------------------------------------
@@ -132,7 +133,10 @@ class CellGraph:
 
     def merge_approaches(self, radius: int) -> list[np.ndarray]:
         """Per node where two or more lanes come in (merges and crossings): that node's cell and
-        the last ``radius`` cells of every lane leading into it."""
+        the last ``radius`` cells of every lane leading into it. Computed once per radius."""
+        hit = self._approaches.get(radius)
+        if hit is not None:
+            return hit
         g = self.plant.graph
         zones = []
         for node in g.nodes:
@@ -143,7 +147,24 @@ class CellGraph:
                 seq = self.lane_cells[(u, node)]
                 members.update(seq[max(0, len(seq) - 1 - radius) :])
             zones.append(np.array(sorted(members), dtype=np.int64))
+        self._approaches[radius] = zones
         return zones
+
+    def merge_zone_index(self, radius: int) -> tuple[np.ndarray, np.ndarray, int]:
+        """CSR from cell to the merge zones it belongs to: ``(ptr, zone_ids, n_zones)``."""
+        key = ("index", radius)
+        hit = self._approaches.get(key)
+        if hit is not None:
+            return hit
+        zones = self.merge_approaches(radius)
+        sizes = [len(z) for z in zones]
+        zcells = np.concatenate(zones) if zones else np.empty(0, np.int64)
+        zid = np.repeat(np.arange(len(zones)), sizes)
+        order = np.argsort(zcells, kind="stable")
+        ptr = np.searchsorted(zcells[order], np.arange(self.num_cells + 1))
+        out = (ptr, zid[order], len(zones))
+        self._approaches[key] = out
+        return out
 
     def path_cells(self, nodes: Sequence[NodeId], loop: bool = False) -> tuple[CellId, ...]:
         """Cells along consecutive plant nodes (each hop a lane). A loop omits the repeated

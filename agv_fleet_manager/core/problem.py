@@ -162,19 +162,12 @@ class RouteProblem:
             key_list.append(t * N + idx[starts + offs])
         base = (K + 1) * N
         if self.config.merge_zones:
-            zones = self.cells.merge_approaches(self.config.min_separation_cells - 1)
-            zptr = np.concatenate([[0], np.cumsum([len(z) for z in zones])]).astype(np.int64)
-            zcells = np.concatenate(zones) if zones else np.empty(0, np.int64)
-            zid = np.repeat(np.arange(len(zones)), np.diff(zptr))
             # Cell → zones (CSR), then drop zones already shared at t = 0.
-            order = np.argsort(zcells, kind="stable")
-            zc, zz = zcells[order], zid[order]
-            cptr = np.searchsorted(zc, np.arange(N + 1))
+            cptr, zz, Z = self.cells.merge_zone_index(self.config.min_separation_cells - 1)
             start = self.positions[self.agv_ptr[:-1], 0]
             z_at0 = np.concatenate([zz[cptr[c] : cptr[c + 1]] for c in start]) if len(
                 start) else np.empty(0, np.int64)
-            crowded = np.flatnonzero(np.bincount(z_at0, minlength=len(zones)) > 1)
-            Z = len(zones)
+            crowded = np.flatnonzero(np.bincount(z_at0, minlength=Z) > 1)
             for t in range(1, K + 1):
                 c = self.positions[:, t]
                 sizes = cptr[c + 1] - cptr[c]
