@@ -191,44 +191,51 @@ class RouteProblem:
         cand = np.concatenate(cand_list) if cand_list else np.empty(0, np.int64)
         key = np.concatenate(key_list) if key_list else np.empty(0, np.int64)
         # One entry per (resource, candidate): candidates that hold claim the same key twice.
-        pair = np.unique(np.stack([key, cand], axis=1), axis=0) if len(key) else np.empty((0, 2))
-        key, cand = pair[:, 0], pair[:, 1]
-        agv = self.cand_agv[cand] if len(cand) else np.empty(0, np.int64)
-        # Keep resources claimed by two or more distinct AGVs.
-        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else np.empty(0)
-        ends = np.r_[starts[1:], len(key)] if len(key) else np.empty(0)
-        cliques: list[np.ndarray] = []
-        pairs: list[np.ndarray] = []
+        A64 = np.int64(max(A, 1))
+        comb = np.unique(key * A64 + cand)
+        key, cand = comb // A64, comb % A64
+        agv = self.cand_agv[cand]
+        self.res_ptr = np.zeros(1, np.int64)
+        self.res_cand = np.empty(0, np.int64)
+        self.conflicts = np.empty((0, 2), dtype=np.int64)
         if len(key):
-            multi = np.flatnonzero(
-                np.minimum.reduceat(agv, starts) != np.maximum.reduceat(agv, starts)
-            )
-        else:
-            multi = np.empty(0, np.int64)
-        for g in multi:
-            s, e = starts[g], ends[g]
-            members = cand[s:e]
-            cliques.append(members)
-            ma = agv[s:e]
-            ii, jj = np.triu_indices(len(members), k=1)
-            keep = ma[ii] != ma[jj]
-            pairs.append(np.stack([members[ii[keep]], members[jj[keep]]], axis=1))
-        # Deduplicate cliques (many resources are claimed by the same candidates).
-        uniq = {tuple(m.tolist()) for m in cliques}
-        # Drop cliques contained in others would be stronger still; keep it simple and exact.
-        cl = sorted(uniq)
-        self.res_ptr = np.concatenate([[0], np.cumsum([len(m) for m in cl])]).astype(np.int64)
-        self.res_cand = (
-            np.concatenate([np.asarray(m, dtype=np.int64) for m in cl])
-            if cl
-            else np.empty(0, np.int64)
-        )
-        if pairs:
-            p = np.concatenate(pairs)
-            p = np.sort(p, axis=1)
-            self.conflicts = np.unique(p, axis=0)
-        else:
-            self.conflicts = np.empty((0, 2), dtype=np.int64)
+            # Resources claimed by two or more distinct AGVs (contested), as groups of the
+            # sorted (key, candidate) list.
+            starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+            sizes = np.diff(np.r_[starts, len(key)])
+            multi = np.minimum.reduceat(agv, starts) != np.maximum.reduceat(agv, starts)
+            g_of = np.repeat(np.arange(len(starts)), sizes)
+            sel = np.flatnonzero(multi[g_of])  # elements of contested groups
+            if len(sel):
+                # Every pair (e, f) of elements of one contested group, e before f: candidates
+                # are sorted within a group, so cand[e] < cand[f].
+                offset = sel - starts[g_of[sel]]
+                later = sizes[g_of[sel]] - offset - 1
+                first = np.repeat(sel, later)
+                step = np.arange(len(first)) - np.repeat(np.cumsum(later) - later, later)
+                second = first + 1 + step
+                keep = agv[first] != agv[second]
+                pa, pb = cand[first[keep]], cand[second[keep]]
+                pk = np.unique(pa * A64 + pb)
+                self.conflicts = np.stack([pk // A64, pk % A64], axis=1)
+                # Cliques for the ILP, deduplicated (neighbouring resources are often claimed
+                # by the same candidates): a set is identified by its size and the sum of
+                # random 64-bit tags of its members (wrapping; collisions ~ 2^-64).
+                gs = np.flatnonzero(multi)
+                tags = np.random.default_rng(12345).integers(
+                    0, 2**63 - 1, size=A, dtype=np.int64
+                ).view(np.uint64)
+                with np.errstate(over="ignore"):
+                    h = np.add.reduceat(tags[cand], starts)[gs]
+                ident = np.stack([h, sizes[gs].astype(np.uint64)], axis=1)
+                _, first_g = np.unique(ident, axis=0, return_index=True)
+                gs = gs[np.sort(first_g)]
+                lens = sizes[gs]
+                self.res_ptr = np.concatenate([[0], np.cumsum(lens)]).astype(np.int64)
+                idx = np.repeat(starts[gs], lens) + (
+                    np.arange(lens.sum()) - np.repeat(self.res_ptr[:-1], lens)
+                )
+                self.res_cand = cand[idx]
         self.components = self._components()
 
     def _components(self) -> np.ndarray:
