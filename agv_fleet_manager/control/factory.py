@@ -26,7 +26,8 @@ def make_controller(name: str, plant: Plant, cells: CellGraph, config: PlanningC
         prio = frozenset(f.agv_id for f in plant.fleet if plant.routes[f.route].priority)
         return ConventionalController(cells, config, zone_radius_m=zone_radius_m,
                                       priority_agvs=prio)
-    if name not in backend_names():
+    base = name.removesuffix("+split")
+    if base not in backend_names():
         raise ValueError(f"unknown controller {name!r}; known: {', '.join(controller_names())}")
     backend = get_backend(name, **(backend_options or {}))
     backup_backend = get_backend(backup) if backup and backup != name else None

@@ -257,6 +257,54 @@ class RouteProblem:
         _, labels = np.unique(roots, return_inverse=True)
         return labels.astype(np.int64)
 
+    # -- decomposition ---------------------------------------------------------------------
+
+    def component_agvs(self) -> list[np.ndarray]:
+        """AGV indices of each conflict component (AGVs that cannot interact in the horizon
+        are in different components)."""
+        order = np.argsort(self.components, kind="stable")
+        bounds = np.searchsorted(self.components[order], np.arange(self.components.max() + 2))
+        return [order[bounds[c] : bounds[c + 1]] for c in range(len(bounds) - 1)]
+
+    def restrict(self, agvs: np.ndarray) -> RouteProblem:
+        """The sub-problem of the AGVs ``agvs`` (a union of whole components): candidates,
+        weights, conflicts and cliques remapped to local indices. It carries no plant or
+        snapshot, so it pickles small for a worker process."""
+        agvs = np.asarray(agvs, dtype=np.int64)
+        sub = RouteProblem.__new__(RouteProblem)
+        counts = np.diff(self.agv_ptr)[agvs]
+        glob = np.concatenate(
+            [np.arange(self.agv_ptr[i], self.agv_ptr[i + 1]) for i in agvs]
+        ) if len(agvs) else np.empty(0, np.int64)
+        local = np.full(self.num_variables, -1, dtype=np.int64)
+        local[glob] = np.arange(len(glob))
+        sub.cells = None
+        sub.snapshot = None
+        sub.config = self.config
+        sub.horizon_steps = self.horizon_steps
+        sub.crowded_zones = 0
+        sub.agv_ids = tuple(self.agv_ids[i] for i in agvs)
+        sub.agv_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        sub.cand_agv = np.repeat(np.arange(len(agvs)), counts)
+        sub.cand_advance = self.cand_advance[glob]
+        sub.positions = self.positions[glob]
+        sub.priority = self.priority[agvs]
+        sub.weights = self.weights[glob]
+        sub.global_index = glob
+        c = local[self.conflicts] if len(self.conflicts) else np.empty((0, 2), np.int64)
+        sub.conflicts = c[(c >= 0).all(axis=1)] if len(c) else c
+        members = local[self.res_cand]
+        lens = np.diff(self.res_ptr)
+        res_of = np.repeat(np.arange(len(lens)), lens)
+        keep_res = np.zeros(len(lens), dtype=bool)
+        if len(members):
+            keep_res[res_of[members >= 0]] = True
+        keep_el = keep_res[res_of] if len(members) else np.zeros(0, bool)
+        sub.res_cand = members[keep_el]
+        sub.res_ptr = np.concatenate([[0], np.cumsum(lens[keep_res])]).astype(np.int64)
+        sub.components = sub._components()
+        return sub
+
     # -- views ---------------------------------------------------------------------------------
 
     @property

@@ -50,15 +50,29 @@ def describe() -> dict[str, str]:
     return {n: e.doc for n, e in sorted(_REGISTRY.items())}
 
 
+SPLIT = "+split"
+
+
 def get_backend(name: str, **options) -> Backend:
     """A new backend instance by registry name.
+
+    ``NAME+split`` (e.g. ``highs+split``) solves each conflict component with backend NAME on
+    its own, in parallel worker processes for large problems (:mod:`.decompose`); options go
+    to :class:`~.decompose.DecomposingBackend`.
 
     Raises:
         ValueError: unknown name (the message lists the known ones).
         TypeError: an option the backend does not take.
     """
+    if isinstance(name, str) and name.endswith(SPLIT) and name[: -len(SPLIT)] in _REGISTRY:
+        from .decompose import DecomposingBackend
+
+        return DecomposingBackend(name[: -len(SPLIT)], **options)
     if not isinstance(name, str) or name not in _REGISTRY:
-        raise ValueError(f"unknown solver backend {name!r}; known: {', '.join(backend_names())}")
+        raise ValueError(
+            f"unknown solver backend {name!r}; known: {', '.join(backend_names())} "
+            f"(each also as NAME{SPLIT}, solved per conflict component)"
+        )
     entry = _REGISTRY[name]
     cls = getattr(importlib.import_module(entry.module), entry.cls)
     backend = cls(**options)

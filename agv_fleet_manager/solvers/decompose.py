@@ -1,0 +1,123 @@
+"""Decomposition: solve each conflict component on its own and merge (DESIGN.md §2, issue 7).
+
+AGVs that cannot interact within the horizon are in different components of the conflict
+graph. Energy and objective add over components and no constraint crosses them, so for an
+exact backend the merged plan is as good as the monolithic optimum. Components are grouped
+into batches of similar total size and solved across worker processes when the problem is
+big enough to pay for it.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from .base import Backend, SolveResult, check_seed, check_time_limit, empty_result
+
+
+def _solve_batch(args):
+    """Worker: solve the sub-problems of one batch; returns local choices (picklable)."""
+    name, options, subs, time_limit_s, seed = args
+    from .registry import get_backend
+
+    backend = get_backend(name, **options)
+    out = []
+    for k, sub in enumerate(subs):
+        res = backend.solve(sub, time_limit_s=time_limit_s,
+                            seed=None if seed is None else (seed + k) % 2**32)
+        out.append((res.choice, res.optimal, res.feasible, res.status))
+    return out
+
+
+class DecomposingBackend(Backend):
+    """Wraps a registered backend: components solved separately, in parallel when large.
+
+    Args:
+        inner: registry name of the backend that solves each component.
+        workers: worker processes (default: CPU count); 1 solves in this process.
+        parallel_min_variables: below this many variables everything runs in-process.
+        inner_options: options for the inner backend.
+    """
+
+    def __init__(self, inner: str = "highs", workers: int | None = None,
+                 parallel_min_variables: int = 20000, inner_options: dict | None = None):
+        super().__init__()
+        from .registry import get_backend
+
+        self.inner_name = inner
+        self.inner_options = dict(inner_options or {})
+        self.inner = get_backend(inner, **self.inner_options)
+        self.name = f"{inner}+split"
+        self.workers = max(1, workers or os.cpu_count() or 1)
+        self.parallel_min_variables = parallel_min_variables
+        self._pool: ProcessPoolExecutor | None = None
+
+    def availability(self):
+        return self.inner.availability()
+
+    def close(self):
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+            self._pool = None
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
+    def solve(self, problem, *, time_limit_s, seed=None):
+        time_limit_s = check_time_limit(time_limit_s)
+        seed = check_seed(seed)
+        if problem.num_variables == 0:
+            return empty_result(self.name)
+        t0 = time.perf_counter()
+        comps = problem.component_agvs()
+        subs = [problem.restrict(c) for c in comps]
+        sizes = np.array([s.num_variables for s in subs])
+        choice = np.empty(problem.num_agvs, dtype=np.int64)
+        optimal, feasible = True, True
+        statuses: dict[str, int] = {}
+        parallel = self.workers > 1 and problem.num_variables >= self.parallel_min_variables
+        if parallel:
+            # Longest-first into the lightest batch: batches of similar total size.
+            batches: list[list[int]] = [[] for _ in range(self.workers * 2)]
+            load = np.zeros(len(batches))
+            for k in np.argsort(-sizes, kind="stable"):
+                b = int(np.argmin(load))
+                batches[b].append(int(k))
+                load[b] += sizes[k]
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(self.workers)
+            jobs = [(self.inner_name, self.inner_options, [subs[k] for k in b], time_limit_s,
+                     seed) for b in batches if b]
+            results = list(self._pool.map(_solve_batch, jobs))
+            pairs = [(k, r) for b, rs in zip([b for b in batches if b], results)
+                     for k, r in zip(b, rs)]
+        else:
+            pairs = []
+            for k, sub in enumerate(subs):
+                r = self.inner.solve(sub, time_limit_s=time_limit_s,
+                                     seed=None if seed is None else (seed + k) % 2**32)
+                pairs.append((k, (r.choice, r.optimal, r.feasible, r.status)))
+        for k, (local_choice, opt, feas, status) in pairs:
+            choice[comps[k]] = subs[k].global_index[local_choice]
+            optimal = optimal and bool(opt)
+            feasible = feasible and bool(feas)
+            statuses[status] = statuses.get(status, 0) + 1
+        t = time.perf_counter() - t0
+        return SolveResult(
+            backend=self.name,
+            choice=choice,
+            objective=problem.objective(choice),
+            energy=-problem.objective(choice),
+            feasible=feasible and problem.is_feasible(choice),
+            optimal=optimal,
+            status=",".join(f"{k}:{v}" for k, v in sorted(statuses.items())),
+            timing_s={"solve": t, "postprocess": 0.0, "total": t},
+            info={"components": len(comps), "largest_component_variables": int(sizes.max()),
+                  "parallel": parallel},
+        )
