@@ -10,7 +10,6 @@ from agv_fleet_manager.core import PlanValidator, build_problem
 from agv_fleet_manager.solvers import get_backend
 
 from .conftest import random_instance
-from .test_planner import big_problem
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -44,15 +43,42 @@ def test_restrict_keeps_the_component_structure():
         assert mapped == inside
 
 
+def warehouse_problem(n_agvs=150, seed=0):
+    """A busy generated warehouse: many AGVs 1.6 m apart heading to pick locations."""
+    from agv_fleet_manager.core import (
+        AgvSnapshot,
+        CellGraph,
+        FleetSnapshot,
+        PlanningConfig,
+        RouteDatabase,
+    )
+    from agv_fleet_manager.core.warehouse import warehouse_plant
+    from agv_fleet_manager.sim.scenarios import separated_starts
+
+    plant = warehouse_plant(8, 8, 6, 2)
+    cfg = PlanningConfig()
+    cells = CellGraph(plant, cfg.cell_length_m)
+    db = RouteDatabase(cells)
+    picks = sorted(n for n, d in plant.graph.nodes(data=True) if d["pick"])
+    rng = np.random.default_rng(seed)
+    agvs = []
+    for aid, node in separated_starts(plant, n_agvs, 1.6, seed).items():
+        goal = picks[int(rng.integers(len(picks)))]
+        path = db.shortest(node, goal) if goal != node else (cells.node_cell[node],)
+        agvs.append(AgvSnapshot(aid, path))
+    return build_problem(cells, FleetSnapshot(tuple(agvs)), cfg)
+
+
 def test_parallel_workers_match_in_process():
-    p = big_problem(n_agvs=300)
+    p = warehouse_problem()
+    assert len(p.conflicts) > 0
     inproc = get_backend("greedy+split", workers=1).solve(p, time_limit_s=10, seed=0)
     be = get_backend("highs+split", workers=2, parallel_min_variables=0)
     try:
         par = be.solve(p, time_limit_s=10, seed=0)
     finally:
         be.close()
-    assert par.info["parallel"] and par.info["components"] > 1
+    assert par.info["parallel"] and par.info["solved"] > 1
     assert par.optimal
     mono = get_backend("highs").solve(p, time_limit_s=30, seed=0)
     assert par.objective == pytest.approx(mono.objective)

@@ -110,24 +110,20 @@ class CellGraph:
         along lanes and through intersections), including the cell itself."""
         if radius in self._balls:
             return self._balls[radius]
+        from scipy.sparse import csr_matrix, identity
+
         n = self.num_cells
-        indptr = [0]
-        indices: list[int] = []
-        for c in range(n):
-            frontier = [c]
-            seen = {c}
-            for _ in range(radius):
-                nxt = []
-                for a in frontier:
-                    for b in self.adj_indices[self.adj_indptr[a] : self.adj_indptr[a + 1]]:
-                        b = int(b)
-                        if b not in seen:
-                            seen.add(b)
-                            nxt.append(b)
-                frontier = nxt
-            indices.extend(sorted(seen))
-            indptr.append(len(indices))
-        out = (np.asarray(indptr, dtype=np.int64), np.asarray(indices, dtype=np.int64))
+        step = csr_matrix(
+            (np.ones(len(self.adj_indices), dtype=np.int32), self.adj_indices, self.adj_indptr),
+            shape=(n, n),
+        ) + identity(n, dtype=np.int32, format="csr")
+        reach = identity(n, dtype=np.int32, format="csr")
+        for _ in range(radius):  # (A + I)^r: every cell within r steps
+            reach = reach @ step
+            reach.data[:] = 1
+        reach = reach.tocsr()
+        reach.sort_indices()
+        out = (reach.indptr.astype(np.int64), reach.indices.astype(np.int64))
         self._balls[radius] = out
         return out
 

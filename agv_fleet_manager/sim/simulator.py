@@ -26,22 +26,73 @@ from ..core.validator import PlanValidator
 
 @dataclass
 class AgvRun:
-    """An AGV in the simulator: its loop route (cells) and how far along it it is."""
+    """An AGV in the simulator: its route (cells) and how far along it it is.
+
+    A loop route wraps around; a task route ends at the task's goal.
+    """
 
     agv_id: str
     route: tuple[int, ...]
-    index: int  # position in route (monotone; cell = route[index % len])
+    index: int  # position in route (monotone; cell = route[index % len] for loops)
     priority_route: bool = False
+    loop: bool = True
+    done: bool = False
     still_steps: int = 0
     stalled: bool = False
 
     @property
     def cell(self) -> int:
-        return self.route[self.index % len(self.route)]
+        if self.loop:
+            return self.route[self.index % len(self.route)]
+        return self.route[self.index]
+
+    @property
+    def has_task(self) -> bool:
+        return not self.done
 
     def path_ahead(self, n: int) -> tuple[int, ...]:
-        L = len(self.route)
-        return tuple(self.route[(self.index + k) % L] for k in range(n))
+        if self.loop:
+            L = len(self.route)
+            return tuple(self.route[(self.index + k) % L] for k in range(n))
+        return tuple(self.route[self.index : self.index + n])
+
+
+class TaskSource:
+    """Goals for AGVs on task routes. ``next_goal`` returns a plant node, or None when the
+    AGV has no more tasks (one-shot runs)."""
+
+    def next_goal(self, agv_id: str, at_node: str) -> str | None:  # pragma: no cover
+        raise NotImplementedError
+
+
+class RandomGoals(TaskSource):
+    """Lifelong: a new goal, drawn from ``goals``, every time an AGV arrives."""
+
+    def __init__(self, goals: list[str], seed: int = 0):
+        if not goals:
+            raise ValueError("RandomGoals needs at least one goal node")
+        self.goals = list(goals)
+        self.rng = np.random.default_rng(seed)
+
+    def next_goal(self, agv_id, at_node):
+        while True:
+            g = self.goals[int(self.rng.integers(len(self.goals)))]
+            if g != at_node or len(self.goals) == 1:
+                return g
+
+
+class OneShot(TaskSource):
+    """Each AGV gets one goal; after reaching it, it is done (and parks there)."""
+
+    def __init__(self, goals: dict[str, str]):
+        self.goals = dict(goals)
+        self.given: set[str] = set()
+
+    def next_goal(self, agv_id, at_node):
+        if agv_id in self.given:
+            return None
+        self.given.add(agv_id)
+        return self.goals[agv_id]
 
 
 @dataclass
@@ -53,6 +104,8 @@ class SimResult:
     working_rate: float
     waiting_rate: float
     throughput_laps_per_h: float
+    tasks_done: int
+    throughput_tasks_per_h: float
     distance_m: float
     collisions: int
     near_misses: int
@@ -73,6 +126,8 @@ class SimResult:
             "working_rate": round(self.working_rate, 4),
             "waiting_rate": round(self.waiting_rate, 4),
             "throughput_laps_per_h": round(self.throughput_laps_per_h, 2),
+            "tasks_done": self.tasks_done,
+            "throughput_tasks_per_h": round(self.throughput_tasks_per_h, 2),
             "distance_m": round(self.distance_m, 1),
             "collisions": self.collisions,
             "near_misses": self.near_misses,
@@ -99,19 +154,34 @@ class Simulator:
     """
 
     def __init__(self, plant: Plant, cells: CellGraph, config: PlanningConfig, controller,
-                 deadlock_timeout_s: float = 60.0, substeps: int = 4):
+                 deadlock_timeout_s: float = 60.0, substeps: int = 4,
+                 starts: dict[str, str] | None = None, tasks: TaskSource | None = None,
+                 routes: RouteDatabase | None = None):
+        """``starts`` (AGV id → start node) with ``tasks`` runs task routes instead of the
+        plant's loop fleet."""
         if abs(cells.cell_length_m - config.cell_length_m) > 1e-9:
             raise ValueError(
                 f"cells are {cells.cell_length_m} m but speed x dt is {config.cell_length_m} m"
             )
-        if not plant.fleet:
+        if (starts is None) != (tasks is None):
+            raise ValueError("give both 'starts' and 'tasks', or neither (loop fleet)")
+        if starts is None and not plant.fleet:
             raise ValueError(f"plant {plant.name!r} has no 'fleet' section to simulate")
         self.plant, self.cells, self.config, self.controller = plant, cells, config, controller
         self.deadlock_timeout_s = deadlock_timeout_s
         self.substeps = substeps
-        self.routes = RouteDatabase(cells)
+        self.routes = routes or RouteDatabase(cells)
+        self.tasks = tasks
+        self.tasks_done = 0
+        self.arrivals: dict[str, float] = {}
         self.agvs: list[AgvRun] = []
-        for fe in plant.fleet:
+        self._cell_node = {c: n for n, c in cells.node_cell.items()}
+        if starts is not None:
+            for aid, node in starts.items():
+                run = AgvRun(aid, (cells.node_cell[node],), 0, loop=False)
+                self.agvs.append(run)
+                self._next_task(run, 0.0)
+        for fe in plant.fleet if starts is None else ():
             route = self.routes.loop(fe.route)
             start = cells.node_cell[fe.start]
             self.agvs.append(AgvRun(fe.agv_id, route, route.index(start),
@@ -122,9 +192,25 @@ class Simulator:
                                        config.dt_s)
         self.agv_length = plant.params.agv_length_m
 
+    def _next_task(self, a: AgvRun, time_s: float) -> None:
+        """Give a task-route AGV standing at the end of its route its next route."""
+        node = self._cell_node[a.cell]
+        goal = self.tasks.next_goal(a.agv_id, node)
+        if goal is None:
+            a.done = True
+            a.route, a.index = (a.cell,), 0
+            self.arrivals.setdefault(a.agv_id, time_s)
+            return
+        path = self.routes.shortest(node, goal)
+        a.route, a.index = path, 0
+        if len(path) == 1:  # already there
+            self.tasks_done += 1
+            self._next_task(a, time_s)
+
     def snapshot(self, cycle: int, time_s: float) -> FleetSnapshot:
         return FleetSnapshot(
-            tuple(AgvSnapshot(a.agv_id, a.path_ahead(self.lookahead)) for a in self.agvs),
+            tuple(AgvSnapshot(a.agv_id, a.path_ahead(self.lookahead), active=not a.done)
+                  for a in self.agvs),
             time_s=time_s,
             cycle=cycle,
         )
@@ -149,6 +235,7 @@ class Simulator:
         step = 0
         cycle = 0
         deadlock_steps = max(1, int(round(self.deadlock_timeout_s / dt)))
+        busy_steps = 0
         while step < steps_total:
             snap = self.snapshot(cycle, step * dt)
             plan = self.controller.plan(snap)
@@ -165,24 +252,30 @@ class Simulator:
                 new = traj[:, s]
                 for i, a in enumerate(self.agvs):
                     if new[i] != prev[i]:
-                        if new[i] != a.path_ahead(2)[1]:
+                        ahead = a.path_ahead(2)
+                        if len(ahead) < 2 or new[i] != ahead[1]:
                             raise RuntimeError(
                                 f"controller {self.controller.name} moved {a.agv_id} off its "
                                 f"route: {prev[i]} -> {new[i]}"
                             )
                         a.index += 1
                         dist_cells += 1
-                        if a.index % len(a.route) == 0:
+                        if a.loop and a.index % len(a.route) == 0:
                             laps += 1
                         a.still_steps = 0
                         a.stalled = False
-                    else:
+                    elif a.has_task:
                         waiting_steps[i] += 1
                         wait_cell[prev[i]] += dt
                         a.still_steps += 1
                         if a.still_steps >= deadlock_steps and not a.stalled:
                             a.stalled = True
                             deadlocks += 1
+                busy_steps += sum(a.has_task for a in self.agvs)
+                for a in self.agvs:
+                    if not a.loop and not a.done and a.index == len(a.route) - 1:
+                        self.tasks_done += 1
+                        self._next_task(a, (step + 1) * dt)
                 # Continuous distance between prev and new positions.
                 c, nr, md = self._check_motion(prev, new, in_contact, in_near)
                 collisions += c
@@ -194,13 +287,15 @@ class Simulator:
                 progress(min(step * dt, duration_s))
         wall = time.perf_counter() - wall0
         lat = np.asarray(latencies) * 1000.0
-        waiting_rate = float(waiting_steps.sum() / (n * max(step, 1)))
+        waiting_rate = float(waiting_steps.sum() / max(busy_steps, 1))
         return SimResult(
             controller=self.controller.name,
             duration_s=step * dt,
             working_rate=1.0 - waiting_rate,
             waiting_rate=waiting_rate,
             throughput_laps_per_h=laps / (step * dt) * 3600.0 if step else 0.0,
+            tasks_done=self.tasks_done,
+            throughput_tasks_per_h=self.tasks_done / (step * dt) * 3600.0 if step else 0.0,
             distance_m=dist_cells * self.cells.cell_length_m,
             collisions=collisions,
             near_misses=near,

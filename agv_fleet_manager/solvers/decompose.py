@@ -75,10 +75,24 @@ class DecomposingBackend(Backend):
         if problem.num_variables == 0:
             return empty_result(self.name)
         t0 = time.perf_counter()
-        comps = problem.component_agvs()
+        choice = np.empty(problem.num_agvs, dtype=np.int64)
+        # An AGV that conflicts with nobody takes its best candidate: exact, no solver call.
+        all_comps = problem.component_agvs()
+        single = [c for c in all_comps if len(c) == 1]
+        for c in single:
+            i = int(c[0])
+            lo, hi = problem.agv_ptr[i], problem.agv_ptr[i + 1]
+            choice[i] = lo + int(np.argmax(problem.weights[lo:hi]))
+        comps = [c for c in all_comps if len(c) > 1]
+        if not comps:
+            t = time.perf_counter() - t0
+            return SolveResult(self.name, choice, problem.objective(choice),
+                               -problem.objective(choice), problem.is_feasible(choice), True,
+                               "free", {"solve": t, "postprocess": 0.0, "total": t},
+                               info={"components": len(all_comps), "solved": 0,
+                                     "largest_component_variables": 0, "parallel": False})
         subs = [problem.restrict(c) for c in comps]
         sizes = np.array([s.num_variables for s in subs])
-        choice = np.empty(problem.num_agvs, dtype=np.int64)
         optimal, feasible = True, True
         statuses: dict[str, int] = {}
         parallel = self.workers > 1 and problem.num_variables >= self.parallel_min_variables
@@ -118,6 +132,6 @@ class DecomposingBackend(Backend):
             optimal=optimal,
             status=",".join(f"{k}:{v}" for k, v in sorted(statuses.items())),
             timing_s={"solve": t, "postprocess": 0.0, "total": t},
-            info={"components": len(comps), "largest_component_variables": int(sizes.max()),
-                  "parallel": parallel},
+            info={"components": len(all_comps), "solved": len(comps),
+                  "largest_component_variables": int(sizes.max()), "parallel": parallel},
         )
