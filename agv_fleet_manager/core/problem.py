@@ -29,6 +29,14 @@ from .cells import CellGraph
 from .types import Candidate, FleetSnapshot, PlanningConfig
 
 
+def _unique(x: np.ndarray) -> np.ndarray:
+    """Sorted unique values (a sort and a diff: faster than np.unique's hashing here)."""
+    if not len(x):
+        return x
+    s = np.sort(x)
+    return s[np.r_[True, s[1:] != s[:-1]]]
+
+
 class UnsafeSnapshotError(ValueError):
     """The snapshot itself breaks the safety distance: holding in place is not safe either."""
 
@@ -74,28 +82,30 @@ class RouteProblem:
         n = len(snapshot.agvs)
         K = config.horizon_steps
         self.horizon_steps = K
-        counts = np.empty(n, dtype=np.int64)
-        paths = []
-        for i, a in enumerate(snapshot.agvs):
-            for c in a.path_ahead:
-                if not (0 <= c < cells.num_cells):
-                    raise ValueError(
-                        f"AGV {a.agv_id!r}: cell {c} is not on the plant "
-                        f"(cells 0..{cells.num_cells - 1})"
-                    )
-            kmax = min(K, len(a.path_ahead) - 1) if a.active else 0
-            counts[i] = kmax + 1
-            paths.append(np.asarray(a.path_ahead[: K + 1], dtype=np.int64))
-        self.agv_ptr = np.concatenate([[0], np.cumsum(counts)])
+        # Paths ahead as an (n, K+1) array, each padded with its last cell.
+        lens = np.fromiter((min(len(a.path_ahead), K + 1) for a in snapshot.agvs), np.int64, n)
+        paths = np.empty((n, K + 1), dtype=np.int64)
+        flat = np.fromiter((c for a in snapshot.agvs for c in a.path_ahead[: K + 1]), np.int64,
+                           int(lens.sum()))
+        rows = np.repeat(np.arange(n), lens)
+        paths[rows, np.arange(len(flat)) - np.repeat(np.cumsum(lens) - lens, lens)] = flat
+        cols = np.minimum(np.arange(K + 1)[None, :], (lens - 1)[:, None])
+        paths = paths[np.arange(n)[:, None], cols]
+        bad = np.flatnonzero((paths < 0).any(axis=1) | (paths >= cells.num_cells).any(axis=1))
+        for a in (snapshot.agvs[i] for i in bad[:1]):
+            c = next(c for c in a.path_ahead if not 0 <= c < cells.num_cells)
+            raise ValueError(
+                f"AGV {a.agv_id!r}: cell {c} is not on the plant (cells 0..{cells.num_cells - 1})"
+            )
+        active = np.fromiter((a.active for a in snapshot.agvs), bool, n)
+        counts = np.where(active, lens, 1).astype(np.int64)  # K_i + 1 candidates
+        self.agv_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         A = int(self.agv_ptr[-1])
         self.cand_agv = np.repeat(np.arange(n), counts)
         self.cand_advance = np.arange(A) - self.agv_ptr[self.cand_agv]
-        steps = np.arange(K + 1)
-        self.positions = np.empty((A, K + 1), dtype=np.int64)
-        for i, p in enumerate(paths):
-            lo, hi = self.agv_ptr[i], self.agv_ptr[i + 1]
-            mu = np.arange(hi - lo)
-            self.positions[lo:hi] = p[np.minimum(steps[None, :], mu[:, None])]
+        # Candidate μ of AGV i: its path's cell min(t, μ) at step t.
+        steps = np.minimum(np.arange(K + 1)[None, :], self.cand_advance[:, None])
+        self.positions = paths[self.cand_agv[:, None], steps]
         self.priority = self._priority_factors()
         self.weights = self.cand_advance * self.priority[self.cand_agv]
         self._check_snapshot_separated()
@@ -133,13 +143,17 @@ class RouteProblem:
         r = self.config.footprint_radius
         ptr, idx = self.cells.balls(r)
         cur = self.positions[self.agv_ptr[:-1], 0] if len(self.agv_ids) else np.empty(0, int)
-        owner: dict[int, int] = {}
+        sizes = ptr[cur + 1] - ptr[cur]
+        agv = np.repeat(np.arange(len(cur)), sizes)
+        cell = idx[np.repeat(ptr[cur], sizes) + np.arange(len(agv))
+                   - np.repeat(np.cumsum(sizes) - sizes, sizes)]
+        order = np.argsort(cell, kind="stable")
+        cell, agv = cell[order], agv[order]
+        same = np.flatnonzero(cell[1:] == cell[:-1])
         bad: set[tuple[int, int]] = set()
-        for i, c in enumerate(cur):
-            for cell in idx[ptr[c] : ptr[c + 1]]:
-                j = owner.setdefault(int(cell), i)
-                if j != i:
-                    bad.add((min(i, j), max(i, j)))
+        for k in same:  # only where two footprints overlap: none in a safe snapshot
+            i, j = int(agv[k]), int(agv[k + 1])
+            bad.add((min(i, j), max(i, j)))
         if bad:
             raise UnsafeSnapshotError(
                 [(self.agv_ids[i], self.agv_ids[j]) for i, j in sorted(bad)]
@@ -192,7 +206,7 @@ class RouteProblem:
         key = np.concatenate(key_list) if key_list else np.empty(0, np.int64)
         # One entry per (resource, candidate): candidates that hold claim the same key twice.
         A64 = np.int64(max(A, 1))
-        comb = np.unique(key * A64 + cand)
+        comb = _unique(key * A64 + cand)
         key, cand = comb // A64, comb % A64
         agv = self.cand_agv[cand]
         self.res_ptr = np.zeros(1, np.int64)
@@ -216,7 +230,7 @@ class RouteProblem:
                 second = first + 1 + step
                 keep = agv[first] != agv[second]
                 pa, pb = cand[first[keep]], cand[second[keep]]
-                pk = np.unique(pa * A64 + pb)
+                pk = _unique(pa * A64 + pb)
                 self.conflicts = np.stack([pk // A64, pk % A64], axis=1)
                 # Cliques for the ILP, deduplicated (neighbouring resources are often claimed
                 # by the same candidates): a set is identified by its size and the sum of
@@ -227,8 +241,9 @@ class RouteProblem:
                 ).view(np.uint64)
                 with np.errstate(over="ignore"):
                     h = np.add.reduceat(tags[cand], starts)[gs]
-                ident = np.stack([h, sizes[gs].astype(np.uint64)], axis=1)
-                _, first_g = np.unique(ident, axis=0, return_index=True)
+                with np.errstate(over="ignore"):
+                    ident = h * np.uint64(0x9E3779B97F4A7C15) + sizes[gs].astype(np.uint64)
+                _, first_g = np.unique(ident, return_index=True)
                 gs = gs[np.sort(first_g)]
                 lens = sizes[gs]
                 self.res_ptr = np.concatenate([[0], np.cumsum(lens)]).astype(np.int64)
@@ -239,22 +254,16 @@ class RouteProblem:
         self.components = self._components()
 
     def _components(self) -> np.ndarray:
+        """Component label per AGV in the graph of AGVs with conflicting candidates."""
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
         n = len(self.agv_ids)
-        parent = np.arange(n)
-
-        def find(x):
-            while parent[x] != x:
-                parent[x] = parent[parent[x]]
-                x = parent[x]
-            return x
-
-        if len(self.conflicts):
-            for a, b in np.unique(self.cand_agv[self.conflicts], axis=0):
-                ra, rb = find(a), find(b)
-                if ra != rb:
-                    parent[ra] = rb
-        roots = np.array([find(i) for i in range(n)], dtype=np.int64)
-        _, labels = np.unique(roots, return_inverse=True)
+        if n == 0:
+            return np.empty(0, np.int64)
+        e = self.cand_agv[self.conflicts] if len(self.conflicts) else np.empty((0, 2), int)
+        g = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n))
+        _, labels = connected_components(g, directed=False)
         return labels.astype(np.int64)
 
     # -- decomposition ---------------------------------------------------------------------

@@ -65,6 +65,9 @@ class PlanValidator:
             frozenset((u, v)): d["length_m"] for u, v, d in self._und.edges(data=True)
         }
         self._from: dict = {}
+        N = cells.num_cells
+        self._move_codes = np.array(sorted(a * N + b for a, b in cells.directed_moves),
+                                    dtype=np.int64)
 
     def _node_dist(self, a, b) -> float:
         """Distance along lanes between plant nodes (m); inf beyond twice the safety distance
@@ -119,20 +122,25 @@ class PlanValidator:
         if traj.ndim != 2 or traj.shape[0] != len(ids):
             return ValidationResult(False, [Violation("shape", 0, (), f"shape {traj.shape}")])
         n, T1 = traj.shape
-        for i, a in enumerate(snapshot.agvs):
-            if int(traj[i, 0]) != a.cell:
-                viol.append(Violation("start", 0, (a.agv_id,),
-                                      f"plan starts at cell {traj[i, 0]}, AGV is at {a.cell}"))
-            if not a.active and (traj[i] != traj[i, 0]).any():
-                viol.append(Violation("inactive", 0, (a.agv_id,), "inactive AGV is moved"))
-            for t in range(T1 - 1):
-                c0, c1 = int(traj[i, t]), int(traj[i, t + 1])
-                if c0 == c1:
-                    continue
-                dxy = float(np.hypot(*(self.cells.xy[c1] - self.cells.xy[c0])))
-                if dxy > self.step_m * (1 + 1e-6) or (c0, c1) not in self.cells.directed_moves:
-                    viol.append(Violation("move", t, (a.agv_id,),
-                                          f"cell {c0} -> {c1} is not one step along a lane"))
+        cur = np.array([a.cell for a in snapshot.agvs], dtype=np.int64)
+        for i in np.flatnonzero(traj[:, 0] != cur):
+            viol.append(Violation("start", 0, (ids[i],),
+                                  f"plan starts at cell {traj[i, 0]}, AGV is at {cur[i]}"))
+        inactive = np.array([not a.active for a in snapshot.agvs], dtype=bool)
+        moved_any = (traj != traj[:, :1]).any(axis=1)
+        for i in np.flatnonzero(inactive & moved_any):
+            viol.append(Violation("inactive", 0, (ids[i],), "inactive AGV is moved"))
+        # Every move: one step along a lane, in its direction, within the speed limit.
+        c0, c1 = traj[:, :-1], traj[:, 1:]
+        ii, tt = np.nonzero(c0 != c1)
+        if len(ii):
+            a, b = c0[ii, tt], c1[ii, tt]
+            dxy = np.hypot(*(self.cells.xy[b] - self.cells.xy[a]).T)
+            code = a * self.cells.num_cells + b
+            bad = (dxy > self.step_m * (1 + 1e-6)) | ~np.isin(code, self._move_codes)
+            for k in np.flatnonzero(bad):
+                viol.append(Violation("move", int(tt[k]), (ids[ii[k]],),
+                                      f"cell {a[k]} -> {b[k]} is not one step along a lane"))
         # Separation at every step and half step.
         xy = self.cells.xy
         min_d = math.inf
