@@ -33,12 +33,18 @@ def _instances(n=6, agvs=4):
 INSTANCES = _instances()
 
 
-@pytest.fixture(scope="module", params=backend_names())
+# Offline stand-ins run the same suite: the QPU backend on dwave-system's MockDWaveSampler.
+VARIANTS = {"qpu-mock-pegasus": ("qpu", {"mock": True, "topology": "pegasus"})}
+
+
+@pytest.fixture(scope="module", params=backend_names() + sorted(VARIANTS))
 def backend(request):
-    av = availability(request.param)
+    name, options = VARIANTS.get(request.param, (request.param, {}))
+    be = get_backend(name, **options)
+    av = be.availability()
     if not av:
         pytest.skip(f"{request.param}: {av.reason}")
-    return get_backend(request.param)
+    return be
 
 
 @pytest.mark.parametrize("k", range(len(INSTANCES)))

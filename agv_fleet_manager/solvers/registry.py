@@ -38,6 +38,16 @@ register("cpsat", "agv_fleet_manager.solvers.ilp", "CpSatBackend",
          "the ILP with OR-Tools CP-SAT, proves optimality")
 register("gurobi", "agv_fleet_manager.solvers.ilp", "GurobiBackend",
          "the ILP with Gurobi (gurobipy; the pip licence stops at 2000 variables/constraints)")
+register("da", "agv_fleet_manager.solvers.da", "DigitalAnnealerBackend",
+         "Digital-Annealer-style parallel-trial annealing, dynamic offset, PT-DA (numpy)")
+register("tabu", "agv_fleet_manager.solvers.tabu", "TabuBackend",
+         "multistart tabu search on the QUBO (dwave-samplers TabuSampler)")
+register("sqa", "agv_fleet_manager.solvers.sqa", "SqaBackend",
+         "simulated quantum annealing (OpenJij SQASampler)")
+register("qpu", "agv_fleet_manager.solvers.qpu", "QpuBackend",
+         "D-Wave QPU via cached minor embedding (dwave-system; mock=True offline)")
+register("hybrid", "agv_fleet_manager.solvers.hybrid", "HybridBackend",
+         "decomposition into QPU-sized subproblems (dwave-hybrid; SA or QPU subsolver)")
 register("greedy", "agv_fleet_manager.solvers.greedy", "GreedyBackend",
          "greedy in priority order from everyone holding (no optimisation; always feasible)")
 
