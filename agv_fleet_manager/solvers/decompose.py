@@ -40,10 +40,13 @@ class DecomposingBackend(Backend):
         workers: worker processes (default: CPU count); 1 solves in this process.
         parallel_min_variables: below this many variables everything runs in-process.
         inner_options: options for the inner backend.
+        one_call_per_component: one solver call per component instead of a few batches
+            (slower; for checking that batching changes nothing).
     """
 
     def __init__(self, inner: str = "highs", workers: int | None = None,
-                 parallel_min_variables: int = 20000, inner_options: dict | None = None):
+                 parallel_min_variables: int = 20000, inner_options: dict | None = None,
+                 one_call_per_component: bool = False):
         super().__init__()
         from .registry import get_backend
 
@@ -53,6 +56,7 @@ class DecomposingBackend(Backend):
         self.name = f"{inner}+split"
         self.workers = max(1, workers or os.cpu_count() or 1)
         self.parallel_min_variables = parallel_min_variables
+        self.one_call_per_component = one_call_per_component
         self._pool: ProcessPoolExecutor | None = None
 
     def availability(self):
@@ -91,34 +95,38 @@ class DecomposingBackend(Backend):
                                "free", {"solve": t, "postprocess": 0.0, "total": t},
                                info={"components": len(all_comps), "solved": 0,
                                      "largest_component_variables": 0, "parallel": False})
-        subs = [problem.restrict(c) for c in comps]
-        sizes = np.array([s.num_variables for s in subs])
+        sizes = np.array([int(problem.agv_ptr[c + 1].sum() - problem.agv_ptr[c].sum())
+                          for c in comps])
+        parallel = self.workers > 1 and problem.num_variables >= self.parallel_min_variables
+        # Components are grouped into batches (one solver call each: a union of components
+        # is still exact) of similar size, longest first into the lightest batch.
+        n_batches = (self.workers * 2 if parallel else 1) if not self.one_call_per_component \
+            else len(comps)
+        groups: list[list[int]] = [[] for _ in range(min(n_batches, len(comps)))]
+        load = np.zeros(len(groups))
+        for k in np.argsort(-sizes, kind="stable"):
+            b = int(np.argmin(load))
+            groups[b].append(int(k))
+            load[b] += sizes[k]
+        subs = [problem.restrict(np.concatenate([comps[k] for k in g])) for g in groups]
         optimal, feasible = True, True
         statuses: dict[str, int] = {}
-        parallel = self.workers > 1 and problem.num_variables >= self.parallel_min_variables
         if parallel:
-            # Longest-first into the lightest batch: batches of similar total size.
-            batches: list[list[int]] = [[] for _ in range(self.workers * 2)]
-            load = np.zeros(len(batches))
-            for k in np.argsort(-sizes, kind="stable"):
-                b = int(np.argmin(load))
-                batches[b].append(int(k))
-                load[b] += sizes[k]
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(self.workers)
-            jobs = [(self.inner_name, self.inner_options, [subs[k] for k in b], time_limit_s,
-                     seed) for b in batches if b]
-            results = list(self._pool.map(_solve_batch, jobs))
-            pairs = [(k, r) for b, rs in zip([b for b in batches if b], results)
-                     for k, r in zip(b, rs)]
+            jobs = [(self.inner_name, self.inner_options, [s], time_limit_s,
+                     None if seed is None else (seed + k) % 2**32) for k, s in enumerate(subs)]
+            results = [r[0] for r in self._pool.map(_solve_batch, jobs)]
         else:
-            pairs = []
+            results = []
             for k, sub in enumerate(subs):
                 r = self.inner.solve(sub, time_limit_s=time_limit_s,
                                      seed=None if seed is None else (seed + k) % 2**32)
-                pairs.append((k, (r.choice, r.optimal, r.feasible, r.status)))
-        for k, (local_choice, opt, feas, status) in pairs:
-            choice[comps[k]] = subs[k].global_index[local_choice]
+                results.append((r.choice, r.optimal, r.feasible, r.status))
+        for sub, (local_choice, opt, feas, status) in zip(subs, results):
+            agvs = sub.cand_agv[local_choice]  # local AGV index of each choice
+            glob_agv = np.concatenate([comps[k] for k in groups[subs.index(sub)]])
+            choice[glob_agv[agvs]] = sub.global_index[local_choice]
             optimal = optimal and bool(opt)
             feasible = feasible and bool(feas)
             statuses[status] = statuses.get(status, 0) + 1
@@ -133,5 +141,6 @@ class DecomposingBackend(Backend):
             status=",".join(f"{k}:{v}" for k, v in sorted(statuses.items())),
             timing_s={"solve": t, "postprocess": 0.0, "total": t},
             info={"components": len(all_comps), "solved": len(comps),
+                  "solver_calls": len(subs),
                   "largest_component_variables": int(sizes.max()), "parallel": parallel},
         )

@@ -30,7 +30,7 @@ def _result(name, problem, x, status, optimal, t_solve, t0, info=None) -> SolveR
         backend=name,
         choice=choice,
         objective=problem.objective(choice),
-        energy=problem.energy(choice),
+        energy=-problem.objective(choice),  # feasible: no penalty term is active
         feasible=True,
         optimal=optimal,
         status=status,
@@ -71,6 +71,10 @@ class HighsBackend(Backend):
         h.setOptionValue("threads", 1)
         if seed is not None:
             h.setOptionValue("random_seed", seed % (2**31 - 1))
+        integral = bool(np.all(ilp.c == np.round(ilp.c)))
+        # Integer weights: a solution within < 1 of the bound is optimal, so stop there.
+        h.setOptionValue("mip_abs_gap", 0.999 if integral else 1e-6)
+        h.setOptionValue("mip_rel_gap", 0.0 if integral else 1e-9)
         lp = highspy.HighsLp()
         lp.num_col_ = A
         mat = ilp.a_eq if ilp.a_ub.shape[0] == 0 else _vstack(ilp.a_eq, ilp.a_ub)
