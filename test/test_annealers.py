@@ -13,15 +13,13 @@ import numpy as np
 import pytest
 
 from agv_fleet_manager.core import (
-    AgvSnapshot,
     CellGraph,
     FleetSnapshot,
     PlanningConfig,
     PlanValidator,
-    RouteDatabase,
     build_problem,
-    plant_from_dict,
 )
+from agv_fleet_manager.sim.instances import loop_snapshot, ring_grid_plant
 from agv_fleet_manager.solvers.base import BackendUnavailable, ProblemTooLargeError
 from agv_fleet_manager.solvers.exact import ExactBackend
 from agv_fleet_manager.solvers.ilp import HighsBackend
@@ -31,74 +29,8 @@ from .conftest import random_instance
 # -- instances ------------------------------------------------------------------------------
 
 
-def loop_snapshot(cells, config, n_agvs: int, seed: int, follow: float = 0.5,
-                  n_inactive: int = 0) -> FleetSnapshot:
-    """AGVs on the plant's loop routes, separated at t = 0; with probability ``follow`` an AGV
-    queues 3-6 cells behind the previous one (so queues and merges conflict)."""
-    rng = np.random.default_rng(seed)
-    db = RouteDatabase(cells)
-    loops = [db.loop(r) for r in sorted(cells.plant.routes)]
-    lens = np.array([len(lp) for lp in loops], dtype=float)
-    ptr, idx = cells.balls(config.footprint_radius)
-    look = config.horizon_steps + int(round(config.follower_lookahead_m
-                                            / config.cell_length_m)) + 1
-    taken: set[int] = set()
-    agvs: list[AgvSnapshot] = []
-    prev = None
-    for _ in range(200 * n_agvs):
-        if len(agvs) == n_agvs:
-            break
-        if prev is not None and rng.random() < follow:
-            r, k = prev[0], (prev[1] - int(rng.integers(3, 7))) % len(loops[prev[0]])
-        else:
-            r = int(rng.choice(len(loops), p=lens / lens.sum()))
-            k = int(rng.integers(len(loops[r])))
-        c = loops[r][k]
-        ball = set(idx[ptr[c]:ptr[c + 1]].tolist())
-        if ball & taken:
-            prev = None
-            continue
-        taken |= ball
-        loop = loops[r]
-        agvs.append(AgvSnapshot(f"agv{len(agvs):03d}",
-                                tuple(loop[(k + j) % len(loop)] for j in range(look)),
-                                active=len(agvs) >= n_inactive))
-        prev = (r, k)
-    assert len(agvs) == n_agvs, "plant too small for the requested fleet"
-    return FleetSnapshot(tuple(agvs))
 
 
-def ring_grid_plant(cols: int, rows: int, spacing_m: float = 10.0):
-    """A grid of one-way loops (the paper plant's pattern, scaled): the circumference plus one
-    ring per inner column and row, alternating directions so that no lane is used both ways."""
-
-    def ring(x0, y0, x1, y1):
-        pts = [(x, y0) for x in range(x0, x1)] + [(x1, y) for y in range(y0, y1)]
-        pts += [(x, y1) for x in range(x1, x0, -1)] + [(x0, y) for y in range(y1, y0, -1)]
-        return pts
-
-    X, Y = cols - 1, rows - 1
-    rings = {"circumference": ring(0, 0, X, Y)}
-    for c in range(1, X):
-        rings[f"col{c}"] = ring(0, 0, c, Y) if c % 2 else ring(c, 0, X, Y)
-    for r in range(1, Y):
-        rings[f"row{r}"] = ring(0, r, X, Y) if r % 2 else ring(0, 0, X, r)
-
-    def nid(p):
-        return f"n{p[0]}_{p[1]}"
-
-    lanes: list = []
-    for pts in rings.values():
-        for p, q in zip(pts, pts[1:] + pts[:1]):
-            if (p, q) not in lanes:
-                lanes.append((p, q))
-    nodes = sorted({p for pts in rings.values() for p in pts})
-    return plant_from_dict({
-        "name": f"rings{cols}x{rows}",
-        "nodes": [{"id": nid(p), "x": spacing_m * p[0], "y": spacing_m * p[1]} for p in nodes],
-        "lanes": [{"from": nid(p), "to": nid(q)} for p, q in lanes],
-        "routes": [{"id": k, "nodes": [nid(p) for p in pts]} for k, pts in rings.items()],
-    })
 
 
 CFG = PlanningConfig()
