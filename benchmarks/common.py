@@ -1,0 +1,161 @@
+"""Shared helpers for the paper-reproduction benchmarks (issue 6): the machine and package
+versions, JSON I/O, and the solver-study instances (pairs of AGVs meeting at intersections).
+
+TTS and the ring-grid plant come from :mod:`benchmarks.annealers` (imported, not copied).
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import math
+import os
+import platform
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from agv_fleet_manager.core import (  # noqa: E402
+    AgvSnapshot,
+    CellGraph,
+    FleetSnapshot,
+    PlanningConfig,
+    RouteDatabase,
+    build_problem,
+)
+from benchmarks.annealers import ring_grid_plant, tts  # noqa: E402,F401
+
+PAPER_PLANT = ROOT / "config/plants/paper_plant.yaml"
+PACKAGES = ("numpy", "dimod", "dwave-samplers", "dwave-system", "highspy", "ortools",
+            "gurobipy", "matplotlib", "pillow")
+
+
+def machine() -> dict:
+    """Where a result was measured: platform, CPU count, Python and package versions."""
+    versions = {}
+    for p in PACKAGES:
+        try:
+            versions[p] = importlib.metadata.version(p)
+        except importlib.metadata.PackageNotFoundError:
+            versions[p] = None
+    return {"platform": platform.platform(), "processor": platform.processor()
+            or platform.machine(), "cpu_count": os.cpu_count(),
+            "python": platform.python_version(), "packages": versions}
+
+
+def write_json(path: Path, data) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=1, default=_jsonable))
+    return path
+
+
+def _jsonable(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def finite(x):
+    """JSON has no infinity: inf → None (read back as 'inf')."""
+    return None if x is None or (isinstance(x, float) and not math.isfinite(x)) else x
+
+
+# -- solver-study instances -----------------------------------------------------------------
+
+
+def _intersections(cells, loops):
+    """Plant-node cells where two loops arrive from different cells: (cell, [(loop, idx)])."""
+    arrivals: dict[int, dict[int, tuple[int, int]]] = {}
+    node_cells = set(cells.node_cell.values())
+    for r, lp in enumerate(loops):
+        for k, c in enumerate(lp):
+            if c in node_cells:
+                arrivals.setdefault(c, {}).setdefault(lp[k - 1], (r, k))
+    return [(c, list(v.values())) for c, v in sorted(arrivals.items()) if len(v) >= 2]
+
+
+def crossing_instance(n_binaries: int, seed: int, config: PlanningConfig | None = None,
+                      candidates_per_agv: int = 6):
+    """A problem of exactly ``n_binaries`` binaries where pairs of AGVs approach a shared
+    intersection from two different lanes, 1-4 cells (0.5-2 m) short of it, so that each
+    pair's fast candidates conflict (the paper's solver-study setting).
+
+    ``n_binaries = 6 a + b``: ``a`` active AGVs (6 candidates each: hold, 1..5 cells) in
+    ``a // 2`` crossing pairs (plus one lone AGV if ``a`` is odd), and ``b`` (< 6) inactive
+    AGVs with the single candidate "hold". The plant is a ring grid of 10 m cells sized to the
+    fleet (:func:`benchmarks.annealers.ring_grid_plant`). Seeded.
+
+    Returns:
+        (RouteProblem, info dict with grid shape and counts)
+    Raises:
+        RuntimeError: the AGVs could not be placed separated, or the size came out wrong.
+    """
+    config = config or PlanningConfig()
+    a, b = divmod(n_binaries, candidates_per_agv)
+    pairs = a // 2
+    side = max(3, math.ceil(math.sqrt(1.3 * pairs + b + 2)) + 2)
+    cols, rows = side + 1, side
+    plant = ring_grid_plant(cols, rows)
+    cells = CellGraph(plant, config.cell_length_m)
+    db = RouteDatabase(cells)
+    loops = [db.loop(r) for r in sorted(cells.plant.routes)]
+    ptr, idx = cells.balls(config.footprint_radius)
+    look = config.horizon_steps + int(round(config.follower_lookahead_m
+                                            / config.cell_length_m)) + 1
+    rng = np.random.default_rng(seed)
+    taken: set[int] = set()
+    agvs: list[AgvSnapshot] = []
+
+    def place(r, k, active=True):
+        lp = loops[r]
+        c = lp[k % len(lp)]
+        ball = set(idx[ptr[c]:ptr[c + 1]].tolist())
+        if ball & taken:
+            return False
+        taken.update(ball)
+        agvs.append(AgvSnapshot(f"agv{len(agvs):05d}",
+                                tuple(lp[(k + j) % len(lp)] for j in range(look)),
+                                active=active))
+        return True
+
+    inter = _intersections(cells, loops)
+    order = rng.permutation(len(inter))
+    made = 0
+    for j in order:
+        if made == pairs:
+            break
+        _, arr = inter[j]
+        (r1, k1), (r2, k2) = (arr[i] for i in rng.choice(len(arr), 2, replace=False))
+        d1, d2 = (int(x) for x in rng.integers(1, 5, size=2))
+        snap_taken, snap_n = set(taken), len(agvs)
+        if place(r1, k1 - d1) and place(r2, k2 - d2):
+            made += 1
+        else:  # undo a half-placed pair
+            taken.clear()
+            taken.update(snap_taken)
+            del agvs[snap_n:]
+    if made < pairs:
+        raise RuntimeError(f"placed {made} of {pairs} crossing pairs on a {cols}x{rows} grid")
+    extra = [(a - 2 * pairs, True), (b, False)]
+    for count, active in extra:
+        left = count
+        for _ in range(1000 * max(count, 1)):
+            if not left:
+                break
+            r = int(rng.integers(len(loops)))
+            if place(r, int(rng.integers(len(loops[r]))), active):
+                left -= 1
+        if left:
+            raise RuntimeError("could not place the lone/inactive AGVs")
+    p = build_problem(cells, FleetSnapshot(tuple(agvs)), config)
+    if p.num_variables != n_binaries:
+        raise RuntimeError(f"instance has {p.num_variables} binaries, wanted {n_binaries}")
+    return p, {"grid": [cols, rows], "pairs": pairs, "active": a, "inactive": b}
