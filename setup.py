@@ -29,6 +29,14 @@ setup(
     entry_points={
         "console_scripts": [
             "agv-fleet = agv_fleet_manager.cli:main",
+            "agv-fleet-demo = agv_fleet_manager.ros.demo:main",
+            # ROS 2 executables (`ros2 run agv_fleet_manager <name>`; setup.cfg installs them
+            # in lib/agv_fleet_manager)
+            "planner = agv_fleet_manager.ros.planner_node:main",
+            "mock_agv = agv_fleet_manager.ros.mock_agv_node:main",
+            "task_dispatcher = agv_fleet_manager.ros.task_dispatcher_node:main",
+            "sim_clock = agv_fleet_manager.ros.sim_clock_node:main",
+            "fleet_monitor = agv_fleet_manager.ros.monitor_node:main",
         ],
     },
 )

@@ -181,10 +181,26 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=cmd_plants_check)
     b = sub.add_parser("backends", help="list solver backends and whether they can run here")
     b.set_defaults(func=cmd_backends)
+    d = sub.add_parser("demo", add_help=False,
+                       help="the fleet as real ROS 2 nodes in separate processes "
+                       "(agv-fleet demo --help)")
+    d.add_argument("demo_args", nargs=argparse.REMAINDER)
+    d.set_defaults(func=cmd_demo)
     return ap
 
 
+def cmd_demo(args) -> int:  # reached only through main(), which hands demo argv over whole
+    from .ros.demo import main as demo_main  # needs rclpy and agv_fleet_msgs
+
+    return demo_main(args.demo_args)
+
+
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["demo"]:  # every option belongs to the demo (agv-fleet demo --help)
+        from .ros.demo import main as demo_main
+
+        return demo_main(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)

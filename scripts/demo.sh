@@ -1,10 +1,16 @@
 #!/usr/bin/env bash
-# The main job: set up (idempotent), then simulate the paper's plant for 1000 s under the
-# rule-based conventional controller and under the QUBO planner with simulated annealing, and
-# print the comparison. Extra arguments go to `agv-fleet simulate`.
+# The main job: set up (idempotent), then run the paper's plant for 1000 s of plant time as
+# real ROS 2 nodes in separate processes (planner, 10 mock AGVs, task dispatcher, a lockstep
+# /clock and an independent safety monitor) on loopback DDS: first with the QUBO planner on
+# simulated annealing, then with the rule-based conventional controller. Each prints the
+# working rate, collisions, planning latency and the path of its waiting-time picture.
+# Extra arguments go to both runs of `agv-fleet demo` (see `agv-fleet demo --help`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
 VENV=${VENV:-$PWD/.venv}
-exec "$VENV/bin/agv-fleet" simulate --plant paper --controller conventional,sa \
-  --duration 1000 --seed 0 --figures out/figures "$@"
+mkdir -p out/figures
+for solver in sa conventional; do
+  "$VENV/bin/agv-fleet" demo --solver "$solver" --duration 1000 \
+    --figure "out/figures/demo_waiting_$solver.png" "$@"
+done

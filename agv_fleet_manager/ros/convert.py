@@ -1,0 +1,119 @@
+"""Messages to and from the plain values of the node logic (the only place that knows both)."""
+
+from __future__ import annotations
+
+import math
+
+from agv_fleet_msgs.msg import AgvState, PlannerStatus, RouteCommand, Task, TimedWaypoint
+from builtin_interfaces.msg import Duration, Time
+
+from .agv_logic import AgvStateSpec
+from .planner_logic import CommandSpec, StateReport, TaskSpec, WaypointSpec
+
+
+def time_to_s(t) -> float:
+    """builtin_interfaces/Time or Duration → seconds."""
+    return float(t.sec) + float(t.nanosec) * 1e-9
+
+
+def _split(s: float) -> tuple[int, int]:
+    sec = math.floor(s)
+    ns = int(round((s - sec) * 1e9))
+    if ns >= 1_000_000_000:
+        sec, ns = sec + 1, ns - 1_000_000_000
+    return int(sec), ns
+
+
+def s_to_time(s: float) -> Time:
+    sec, ns = _split(s)
+    return Time(sec=sec, nanosec=ns)
+
+
+def s_to_duration(s: float) -> Duration:
+    sec, ns = _split(s)
+    return Duration(sec=sec, nanosec=ns)
+
+
+def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    return 0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0)
+
+
+def state_report_from_msg(msg: AgvState) -> StateReport:
+    q = msg.pose.orientation
+    return StateReport(msg.agv_id, time_to_s(msg.header.stamp), float(msg.pose.position.x),
+                       float(msg.pose.position.y), float(msg.speed_mps), int(msg.status),
+                       (float(q.x), float(q.y), float(q.z), float(q.w)), msg.task_id)
+
+
+def agv_state_msg(s: AgvStateSpec, frame_id: str = "map") -> AgvState:
+    m = AgvState()
+    m.header.stamp = s_to_time(s.stamp_s)
+    m.header.frame_id = frame_id
+    m.agv_id = s.agv_id
+    m.pose.position.x, m.pose.position.y = float(s.x), float(s.y)
+    q = yaw_to_quaternion(s.yaw)
+    m.pose.orientation.x, m.pose.orientation.y, m.pose.orientation.z, m.pose.orientation.w = q
+    m.edge_from, m.edge_to, m.edge_offset_m = s.edge_from, s.edge_to, float(s.edge_offset_m)
+    m.cell = int(s.cell)
+    m.speed_mps = float(s.speed_mps)
+    m.status = int(s.status)
+    m.task_id = s.task_id
+    return m
+
+
+def command_msg(c: CommandSpec) -> RouteCommand:
+    m = RouteCommand()
+    m.header.stamp = s_to_time(c.stamp_s)
+    m.header.frame_id = c.frame_id
+    m.agv_id = c.agv_id
+    m.plan_id = int(c.plan_id)
+    wps = []
+    for w in c.waypoints:
+        tw = TimedWaypoint()
+        tw.stamp = s_to_time(w.stamp_s)
+        tw.position.x, tw.position.y = float(w.x), float(w.y)
+        tw.cell = int(w.cell)
+        wps.append(tw)
+    m.waypoints = wps
+    m.valid_for = s_to_duration(c.valid_for_s)
+    m.hold = bool(c.hold)
+    return m
+
+
+def command_spec_from_msg(m: RouteCommand) -> CommandSpec:
+    wps = tuple(WaypointSpec(time_to_s(w.stamp), float(w.position.x), float(w.position.y),
+                             int(w.cell)) for w in m.waypoints)
+    return CommandSpec(m.agv_id, int(m.plan_id), time_to_s(m.header.stamp), wps,
+                       time_to_s(m.valid_for), bool(m.hold), m.header.frame_id)
+
+
+def task_msg(t: TaskSpec, stamp_s: float = 0.0) -> Task:
+    m = Task()
+    m.header.stamp = s_to_time(stamp_s)
+    m.task_id, m.agv_id = t.task_id, t.agv_id
+    m.stations = list(t.stations)
+    m.loop, m.route = bool(t.loop), t.route
+    return m
+
+
+def task_spec_from_msg(m: Task) -> TaskSpec:
+    return TaskSpec(m.task_id, m.agv_id, tuple(m.stations), bool(m.loop), m.route)
+
+
+def status_msg(*, stamp_s: float, cycle: int, backend: str, solve_time_s: float,
+               objective: float, feasible: bool, fallback: str, working_rate: float,
+               agv_count: int, stale_agvs, message: str) -> PlannerStatus:
+    m = PlannerStatus()
+    m.header.stamp = s_to_time(stamp_s)
+    m.header.frame_id = ""
+    m.cycle = int(cycle)
+    m.backend = backend
+    m.solve_time_s = float(solve_time_s)
+    m.objective = float(objective)
+    m.feasible = bool(feasible)
+    m.fallback = fallback
+    m.working_rate = float(working_rate)
+    m.agv_count = int(agv_count)
+    m.stale_agvs = list(stale_agvs)
+    m.message = message
+    return m

@@ -1,0 +1,260 @@
+"""What the fleet monitor measures from the AGV states it observes (the demo's and the
+integration tests' independent check).
+
+It shares no code with the planner's conflict index or the plan validator: each reported
+pose is projected onto the nearest physical lane, and the distance between two AGVs is
+measured along the lanes (metres, Dijkstra over plant nodes) and in a straight line.
+States are grouped by stamp (the mock AGVs all report at the same instants under the lockstep
+clock); each group is checked for contact (straight-line distance below the AGV length: a
+collision) and for safety (distance along the lanes below the safety distance).
+Working rate is measured per time step ``dt``: an AGV that did not move between two
+consecutive step instants waited that step, at the cell it stood on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import networkx as nx
+import numpy as np
+
+from ..core.cells import CellGraph
+from ..core.plant import Plant
+
+
+class LaneGeometry:
+    """Points on lanes and distances along them (m)."""
+
+    def __init__(self, plant: Plant, cutoff_m: float = 50.0):
+        self.plant = plant
+        self.lanes = plant.physical_lanes()
+        self.length = np.array([
+            plant.graph.edges[u, v]["length_m"] if plant.graph.has_edge(u, v)
+            else plant.graph.edges[v, u]["length_m"] for u, v in self.lanes])
+        self.a = np.array([plant.xy(u) for u, _ in self.lanes], dtype=float)
+        self.b = np.array([plant.xy(v) for _, v in self.lanes], dtype=float)
+        self._und = nx.Graph()
+        for (u, v), L in zip(self.lanes, self.length):
+            self._und.add_edge(u, v, length_m=float(L))
+        self.cutoff_m = cutoff_m
+        self._from: dict = {}
+
+    def locate(self, x: float, y: float) -> tuple[int, float, float]:
+        """(lane index, offset from the lane's first node along it (m), distance to it (m))."""
+        p = np.array([x, y])
+        d = self.b - self.a
+        dd = np.einsum("ij,ij->i", d, d)
+        s = np.clip(np.einsum("ij,ij->i", p - self.a, d) / dd, 0.0, 1.0)
+        dist = np.hypot(*(p - (self.a + s[:, None] * d)).T)
+        k = int(np.argmin(dist))
+        return k, float(s[k] * self.length[k]), float(dist[k])
+
+    def _node_dist(self, a, b) -> float:
+        if a == b:
+            return 0.0
+        d = self._from.get(a)
+        if d is None:
+            d = nx.single_source_dijkstra_path_length(self._und, a, cutoff=self.cutoff_m,
+                                                      weight="length_m")
+            self._from[a] = d
+        return d.get(b, math.inf)
+
+    def distance(self, p1: tuple[int, float], p2: tuple[int, float]) -> float:
+        """Distance along lanes between two located points ``(lane, offset)`` (m; inf beyond
+        the cutoff)."""
+        (l1, o1), (l2, o2) = p1, p2
+        best = abs(o1 - o2) if l1 == l2 else math.inf
+        (u1, v1), (u2, v2) = self.lanes[l1], self.lanes[l2]
+        L1, L2 = self.length[l1], self.length[l2]
+        for n1, d1 in ((u1, o1), (v1, L1 - o1)):
+            for n2, d2 in ((u2, o2), (v2, L2 - o2)):
+                best = min(best, d1 + self._node_dist(n1, n2) + d2)
+        return float(best)
+
+
+def _percentiles(values_s: Sequence[float]) -> dict[str, float]:
+    if not values_s:
+        return {"p50": 0.0, "p99": 0.0, "max": 0.0}
+    a = np.asarray(values_s) * 1000.0
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max())}
+
+
+@dataclass
+class _Pending:
+    pos: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+
+class FleetObserver:
+    """Accumulates safety and work metrics from observed states, statuses and commands.
+
+    Args:
+        plant, cells: the site (cells only to bin waiting time for the waiting-time map).
+        agv_ids: the AGVs to watch.
+        dt_s: the time step; working rate is counted at multiples of it.
+        safety_distance_m: required distance along lanes.
+        agv_length_m: closer than this in a straight line is a collision.
+    """
+
+    def __init__(self, plant: Plant, cells: CellGraph, agv_ids: Sequence[str], dt_s: float,
+                 safety_distance_m: float, agv_length_m: float):
+        self.geo = LaneGeometry(plant)
+        self.cells = cells
+        self.agv_ids = tuple(agv_ids)
+        self.dt = float(dt_s)
+        self.safety = float(safety_distance_m)
+        self.length = float(agv_length_m)
+        self.window: tuple[float, float] | None = None  # measured plant time [t0, t1]
+        self._groups: dict[int, _Pending] = {}
+        self._newest = -math.inf
+        self.groups_checked = 0
+        self.states = 0
+        self.min_euclid_m = math.inf
+        self.min_lane_m = math.inf
+        self.worst: dict | None = None
+        self.collisions = 0
+        self.safety_violations = 0
+        self._contact: set[tuple[str, str]] = set()
+        self._unsafe: set[tuple[str, str]] = set()
+        self.violations: list[dict] = []
+        self._last_step: dict[str, tuple[float, float, float]] = {}  # agv -> (t, x, y)
+        self.steps = dict.fromkeys(self.agv_ids, 0)
+        self.waiting = dict.fromkeys(self.agv_ids, 0)
+        self.waiting_s_per_cell = np.zeros(cells.num_cells)
+        self.statuses: list[dict] = []
+        self.commands = dict.fromkeys(self.agv_ids, 0)
+        self.last_command: dict[str, tuple[float, float]] = {}  # agv -> (stamp, expiry)
+        # recent history per AGV, attached to violations: (t, x, y) and commands
+        self._recent = {a: deque(maxlen=16) for a in self.agv_ids}
+        self._recent_cmds = {a: deque(maxlen=3) for a in self.agv_ids}
+
+    def set_window(self, t0: float, duration_s: float) -> None:
+        self.window = (t0, t0 + duration_s)
+
+    def _in_window(self, t: float) -> bool:
+        return self.window is None or self.window[0] - 1e-6 <= t <= self.window[1] + 1e-6
+
+    # -- inputs ---------------------------------------------------------------------------
+
+    def add_state(self, agv_id: str, t: float, x: float, y: float) -> None:
+        if agv_id not in self.steps or not (math.isfinite(x) and math.isfinite(y)):
+            return
+        self.states += 1
+        self._recent[agv_id].append((round(t, 3), round(x, 3), round(y, 3)))
+        key = int(round(t * 1e6))
+        self._groups.setdefault(key, _Pending()).pos[agv_id] = (x, y)
+        self._newest = max(self._newest, t)
+        self._count_step(agv_id, t, x, y)
+        done = [k for k, g in self._groups.items()
+                if len(g.pos) == len(self.agv_ids) or k * 1e-6 < self._newest - 5.0]
+        for k in sorted(done):
+            self._check_group(k * 1e-6, self._groups.pop(k).pos)
+
+    def add_status(self, stamp_s: float, cycle: int, backend: str, solve_time_s: float,
+                   fallback: str, stale: Sequence[str], message: str = "") -> None:
+        self.statuses.append({"t": stamp_s, "cycle": cycle, "backend": backend,
+                              "solve_time_s": solve_time_s, "fallback": fallback,
+                              "stale": list(stale), "message": message})
+
+    def add_command(self, agv_id: str, stamp_s: float, valid_for_s: float,
+                    cells: Sequence[int] = (), plan_id: int = 0) -> None:
+        if agv_id in self.commands:
+            self._recent_cmds[agv_id].append({"t": stamp_s, "plan_id": plan_id,
+                                              "cells": list(cells)})
+            self.commands[agv_id] += 1
+            self.last_command[agv_id] = (stamp_s, stamp_s + valid_for_s)
+
+    def finish(self) -> None:
+        for k in sorted(self._groups):
+            self._check_group(k * 1e-6, self._groups.pop(k).pos)
+
+    # -- checks ---------------------------------------------------------------------------
+
+    def _count_step(self, agv_id: str, t: float, x: float, y: float) -> None:
+        n = t / self.dt
+        if abs(n - round(n)) > 1e-6:
+            return  # not a step instant
+        prev = self._last_step.get(agv_id)
+        self._last_step[agv_id] = (t, x, y)
+        if prev is None or abs(t - prev[0] - self.dt) > 1e-6:
+            return
+        if self.window is None or not (self._in_window(prev[0]) and self._in_window(t)):
+            return  # before the first plan, or after the measured window
+        self.steps[agv_id] += 1
+        if math.hypot(x - prev[1], y - prev[2]) < 1e-3:
+            self.waiting[agv_id] += 1
+            c, _ = self.cells.nearest_cell(x, y)
+            self.waiting_s_per_cell[c] += self.dt
+
+    def _check_group(self, t: float, pos: dict[str, tuple[float, float]]) -> None:
+        self.groups_checked += 1
+        ids = sorted(pos)
+        located = {a: self.geo.locate(*pos[a]) for a in ids}
+        contact_now, unsafe_now = set(), set()
+        detail = {}
+        for i, a in enumerate(ids):
+            for b in ids[i + 1:]:
+                (xa, ya), (xb, yb) = pos[a], pos[b]
+                d_e = math.hypot(xa - xb, ya - yb)
+                if d_e > self.safety + self.length + 1.0:
+                    continue  # cannot be closer along the lanes than in a straight line
+                d_l = self.geo.distance(located[a][:2], located[b][:2])
+                self.min_euclid_m = min(self.min_euclid_m, d_e)
+                if d_l < self.min_lane_m:
+                    self.min_lane_m = d_l
+                    self.worst = {"t": t, "agvs": [a, b], "lane_m": d_l, "euclid_m": d_e}
+                if d_e < self.length - 1e-9:
+                    contact_now.add((a, b))
+                if d_l < self.safety - 1e-6:
+                    unsafe_now.add((a, b))
+                if d_l < self.safety - 1e-6 or d_e < self.length - 1e-9:
+                    detail[(a, b)] = {
+                        "lane_m": round(d_l, 4), "euclid_m": round(d_e, 4),
+                        "pos": {a: pos[a], b: pos[b]},
+                        "history": {a: list(self._recent[a]), b: list(self._recent[b])},
+                        "commands": {a: list(self._recent_cmds[a]),
+                                     b: list(self._recent_cmds[b])}}
+        for pair in contact_now - self._contact:
+            self.collisions += 1
+            self.violations.append({"t": t, "kind": "collision", "agvs": list(pair),
+                                    **detail[pair]})
+        for pair in unsafe_now - self._unsafe:
+            self.safety_violations += 1
+            self.violations.append({"t": t, "kind": "safety", "agvs": list(pair),
+                                    **detail[pair]})
+        self._contact, self._unsafe = contact_now, unsafe_now
+
+    # -- results --------------------------------------------------------------------------
+
+    def report(self) -> dict:
+        steps = sum(self.steps.values())
+        waits = sum(self.waiting.values())
+        sts = [s for s in self.statuses if self._in_window(s["t"])]
+        backends: dict[str, int] = {}
+        for s in sts:
+            backends[s["backend"]] = backends.get(s["backend"], 0) + 1
+        return {
+            "window_s": list(self.window) if self.window else None,
+            "agv_steps": steps,
+            "working_rate": 1.0 - waits / steps if steps else 0.0,
+            "waiting_rate": waits / steps if steps else 0.0,
+            "per_agv_working_rate": {a: (1.0 - self.waiting[a] / n if n else 0.0)
+                                     for a, n in self.steps.items()},
+            "collisions": self.collisions,
+            "safety_violations": self.safety_violations,
+            "violations": self.violations[:20],
+            "min_euclid_m": self.min_euclid_m if math.isfinite(self.min_euclid_m) else None,
+            "min_lane_m": self.min_lane_m if math.isfinite(self.min_lane_m) else None,
+            "worst_pair": self.worst,
+            "states": self.states,
+            "instants_checked": self.groups_checked,
+            "cycles": len(sts),
+            "fallbacks": sum(1 for s in sts if s["fallback"]),
+            "backends": backends,
+            "solve_latency_ms": _percentiles([s["solve_time_s"] for s in sts]),
+            "commands": dict(self.commands),
+            "waiting_s_per_cell": self.waiting_s_per_cell.tolist(),
+        }

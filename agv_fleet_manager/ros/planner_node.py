@@ -1,0 +1,363 @@
+"""The ``planner`` node: AGV states and tasks in, one timed route per AGV out, every period.
+
+Wiring only; the logic is :mod:`.planner_logic`. Threads: the executor (``rclpy.spin``, main
+thread) runs subscriptions, the timer and parameter callbacks, all short. The timer only
+hands the cycle's instant to the *cycle thread*, which waits (condition variable, bounded)
+for the AGVs' states of that instant, builds the snapshot, runs the controller on a worker
+with a deadline (:class:`PlanningCycle`), and publishes commands, status and diagnostics.
+
+Topics (``/agv`` is ``agv_topic_prefix``): subscribes ``/agv/<id>/state`` (AgvState) and
+``/tasks`` (Task); publishes ``/agv/<id>/route_command`` (RouteCommand),
+``/planner/status`` (PlannerStatus) and ``/diagnostics`` (DiagnosticArray). QoS: see
+:mod:`agv_fleet_manager.ros`.
+
+Parameters: :data:`agv_fleet_manager.ros.config.PLANNER_PARAMS` (``solver``, ``time_limit_s``,
+``deadline_s``, ``stale_after_s``, ... may change while running; a change is validated
+first and refused with the reason).
+"""
+
+from __future__ import annotations
+
+import re
+import threading
+import time
+from dataclasses import replace
+
+from agv_fleet_msgs.msg import AgvState, PlannerStatus, RouteCommand, Task
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+
+from ..control.factory import make_controller
+from ..control.planner import RecedingHorizonPlanner
+from ..core.cells import CellGraph
+from ..core.plant import load_plant
+from ..core.routes import RouteDatabase
+from ..solvers.registry import get_backend
+from . import _node, convert, qos
+from .config import (
+    PLANNER_PARAMS,
+    PlannerNodeConfig,
+    planner_config_from_params,
+    resolve_plant_file,
+    solver_refusal,
+)
+from .planner_logic import (
+    FleetTracker,
+    InputProblem,
+    PlanningCycle,
+    build_commands,
+    executed_working_rate,
+)
+
+
+class ProblemLog:
+    """Bad inputs since the last cycle (for the status) and a log throttle per (kind, AGV)."""
+
+    def __init__(self, logger, every_s: float = 10.0):
+        self.logger = logger
+        self.every_s = every_s
+        self._last: dict[tuple[str, str], float] = {}
+        self._pending: dict[tuple[str, str], InputProblem] = {}
+        self._lock = threading.Lock()
+        self.total = 0
+
+    def add(self, p: InputProblem) -> None:
+        key = (p.kind, p.agv_id)
+        now = time.monotonic()
+        with self._lock:
+            self.total += 1
+            self._pending[key] = p
+            log = now - self._last.get(key, -1e9) >= self.every_s
+            if log:
+                self._last[key] = now
+        if log:
+            self.logger.warning(f"bad input ({p.kind}) for {p.agv_id}: {p.detail}")
+
+    def take(self) -> list[InputProblem]:
+        with self._lock:
+            out, self._pending = list(self._pending.values()), {}
+            return out
+
+
+class PlannerNode(Node):
+    """Args:
+        controller_factory: ``f(name, config) -> controller`` (anything with
+            ``plan(FleetSnapshot) -> Plan`` and ``name``); default: :func:`make_controller`.
+            Tests inject one.
+        node_name, kwargs: passed to :class:`rclpy.node.Node`.
+    """
+
+    def __init__(self, controller_factory=None, node_name: str = "planner", **kwargs):
+        super().__init__(node_name, **kwargs)
+        values = _node.declare(self, PLANNER_PARAMS)
+        self.plant = load_plant(resolve_plant_file(values["plant_file"]))
+        self._fleet_ids = [f.agv_id for f in self.plant.fleet]
+        cfg = planner_config_from_params(values, self.plant.params, self._fleet_ids)
+        self.cfg: PlannerNodeConfig = cfg
+        self.cells = CellGraph(self.plant, cfg.planning.cell_length_m)
+        self.routes = RouteDatabase(self.cells)
+        self._factory = controller_factory or self._make_controller
+        why = solver_refusal(cfg.solver)
+        if why:
+            self.get_logger().error(f"{why}; each cycle will use the backup solver "
+                                    f"{cfg.backup_solver!r}")
+        self.tracker = FleetTracker(self.cells, self.routes, cfg.agv_ids, cfg.planning,
+                                    cfg.off_plant_tolerance_m)
+        self.cycle_runner = PlanningCycle(self._factory(cfg.solver, cfg), self.cells,
+                                          cfg.planning)
+        self.problems = ProblemLog(self.get_logger())
+        prefix = cfg.agv_topic_prefix
+        self._cmd_pubs = {a: self.create_publisher(RouteCommand, qos.command_topic(prefix, a),
+                                                   qos.command_qos()) for a in cfg.agv_ids}
+        self._status_pub = self.create_publisher(
+            PlannerStatus, qos.STATUS_TOPIC, qos.status_qos())
+        self._diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
+                                               qos.diagnostics_qos())
+        for a in cfg.agv_ids:
+            self.create_subscription(AgvState, qos.state_topic(prefix, a),
+                                     lambda m, a=a: self._on_state(m, a),
+                                     qos.state_latest_reader_qos())
+        self.create_subscription(Task, qos.TASK_TOPIC, self._on_task, qos.task_qos())
+        self._state_topic_re = re.compile(re.escape(prefix) + r"/([^/]+)/state$")
+        self.add_on_set_parameters_callback(self._validate_params)
+        self.add_post_set_parameters_callback(self._apply_params)
+
+        self._cycle = 0
+        self._overruns = 0
+        self._due: float | None = None
+        self._wake = threading.Event()
+        self._busy = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._cycle_loop, name="planner-cycle",
+                                        daemon=True)
+        self._thread.start()
+        self._timer = self.create_timer(cfg.planning.period_s, self._on_timer)
+        self._publish_status(self._now_s(), 0, "", 0.0, 0.0, True, "", 0.0, 0, [],
+                             f"started: {len(cfg.agv_ids)} AGVs, solver {cfg.solver}, period "
+                             f"{cfg.planning.period_s} s; waiting for the first cycle")
+        self.get_logger().info(
+            f"planning for {list(cfg.agv_ids)} on plant {self.plant.name!r} every "
+            f"{cfg.planning.period_s} s (horizon {cfg.planning.horizon_s} s, solver "
+            f"{cfg.solver}, deadline {cfg.deadline_s} s)")
+
+    # -- controllers ----------------------------------------------------------------------
+
+    def _make_controller(self, name: str, cfg: PlannerNodeConfig):
+        return make_controller(name, self.plant, self.cells, cfg.planning, seed=cfg.seed,
+                               time_limit_s=cfg.time_limit_s,
+                               backup=cfg.backup_solver or None,
+                               zone_radius_m=cfg.zone_radius_m)
+
+    # -- callbacks (executor thread) ------------------------------------------------------
+
+    def _now_s(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_state(self, msg: AgvState, topic_agv: str) -> None:
+        """Take an AGV's state; a bad one is reported, never fatal."""
+        try:
+            report = convert.state_report_from_msg(msg)
+        except (TypeError, ValueError) as exc:
+            self.problems.add(InputProblem("malformed", topic_agv, f"cannot read: {exc}"))
+            return
+        p = self.tracker.update_state(report, topic_agv)
+        if p is not None:
+            self.problems.add(p)
+
+    def _on_task(self, msg: Task) -> None:
+        """Adopt a task (for a known AGV)."""
+        p = self.tracker.set_task(convert.task_spec_from_msg(msg))
+        if p is not None:
+            self.problems.add(p)
+        else:
+            self.get_logger().info(f"task {msg.task_id!r} for {msg.agv_id}")
+
+    def _on_timer(self) -> None:
+        """Hand the cycle instant to the cycle thread (never plans here)."""
+        if self._busy.is_set():
+            self._overruns += 1
+            self.get_logger().warning("planning cycle overrun: the previous cycle is still "
+                                      "running; this one is skipped")
+            return
+        self._due = self._now_s()
+        self._busy.set()
+        self._wake.set()
+
+    def _validate_params(self, params) -> SetParametersResult:
+        """Refuse a change that would not give a valid config (or an unusable solver)."""
+        vals = _node.values(self, PLANNER_PARAMS)
+        for p in params:
+            if p.name in vals:
+                vals[p.name] = list(p.value) if isinstance(p.value, (list, tuple)) else p.value
+        try:
+            planner_config_from_params(vals, self.plant.params, self._fleet_ids)
+        except (TypeError, ValueError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        for p in params:
+            if p.name in ("solver", "backup_solver") and p.value:
+                why = solver_refusal(p.value)
+                if why:
+                    return SetParametersResult(successful=False, reason=why)
+        return SetParametersResult(successful=True)
+
+    def _apply_params(self, params) -> None:
+        """Freeze the new values; controller changes take effect at the next cycle."""
+        old = self.cfg
+        new = planner_config_from_params(_node.values(self, PLANNER_PARAMS),
+                                         self.plant.params, self._fleet_ids)
+        self.cfg = new
+        self.tracker.off_plant_tolerance_m = new.off_plant_tolerance_m
+        if (new.solver, new.backup_solver, new.time_limit_s) != (
+                old.solver, old.backup_solver, old.time_limit_s):
+            self.cycle_runner.set_controller_factory(lambda cur, cfg=new: self._switch(cur, cfg))
+            self.get_logger().info(f"solver {old.solver} -> {new.solver} (time limit "
+                                   f"{new.time_limit_s} s) from the next cycle")
+
+    def _switch(self, current, new: PlannerNodeConfig):
+        """The controller for ``new`` (runs on the cycle thread, before the next solve)."""
+        if (isinstance(current, RecedingHorizonPlanner) and new.solver != "conventional"
+                and self._factory == self._make_controller):
+            # same planner, new backend: it keeps its previous plan for its own fallback
+            current.set_backend(get_backend(new.solver))
+            current.backup = (get_backend(new.backup_solver)
+                              if new.backup_solver and new.backup_solver != new.solver
+                              else None)
+            current.options = replace(current.options, time_limit_s=new.time_limit_s)
+            return current
+        return self._factory(new.solver, new)
+
+    # -- the cycle (cycle thread) ---------------------------------------------------------
+
+    def _cycle_loop(self) -> None:
+        while not self._stop.is_set():
+            if not self._wake.wait(timeout=0.5):  # bounded, so shutdown is noticed
+                continue
+            self._wake.clear()
+            if self._stop.is_set():  # woken by close()
+                return
+            try:
+                self._run_cycle(self._due)
+            except Exception as exc:  # keep planning; say what went wrong
+                if self._stop.is_set() or not self.context.ok():
+                    return  # shutting down
+                self.get_logger().error(f"planning cycle failed: {type(exc).__name__}: {exc}")
+            finally:
+                self._busy.clear()
+
+    def _unknown_topics(self) -> list[InputProblem]:
+        ids = []
+        for name, _types in self.get_topic_names_and_types():
+            m = self._state_topic_re.match(name)
+            if m:
+                ids.append(m.group(1))
+        return self.tracker.unknown_ids(ids)
+
+    def _run_cycle(self, t: float) -> None:
+        cfg = self.cfg
+        synced = self.tracker.wait_fresh(t, cfg.stale_after_s, cfg.state_sync_timeout_s)
+        for p in self._unknown_topics():
+            self.problems.add(p)
+        self._cycle += 1
+        cycle = self._cycle
+        snap = self.tracker.snapshot(t, cycle, cfg.stale_after_s)
+        problems = self.problems.take()
+        notes = list(snap.notes)
+        if not synced:
+            notes.append("some AGV states for this instant did not arrive in time")
+        if self._overruns:
+            notes.append(f"{self._overruns} cycle overrun(s) so far")
+        if not snap.snapshot.agvs:
+            self._publish_status(t, cycle, "", 0.0, 0.0, True, "no plan: no AGV has reported "
+                                 "a usable state", 0.0, 0, snap.stale,
+                                 self._message(0, problems, notes))
+            return
+        if snap.missing and cfg.require_all_agvs:
+            out = self.cycle_runner.hold(
+                snap.snapshot, f"no state yet from {', '.join(snap.missing)}, whose position "
+                "is unknown (start it, fix its id, or remove it from 'agv_ids'; or set "
+                "require_all_agvs false)")
+        else:
+            out = self.cycle_runner.run(snap.snapshot, cfg.deadline_s)
+        plan = out.plan
+        late = self._now_s() - t
+        if late > cfg.late_tolerance_s:
+            # The AGVs have moved on since t under their previous commands (still valid for at
+            # least a period): publishing a plan for t would contradict where they are.
+            self.cycle_runner.discard()
+            why = (f"plan for t = {t:.3f} s ready {late:.3f} s late (> late_tolerance_s = "
+                   f"{cfg.late_tolerance_s}); not published, the AGVs keep their previous "
+                   "commands")
+            self.get_logger().warning(f"cycle {cycle}: {why}")
+            self._publish_status(self._now_s(), cycle, "previous", out.solve_wall_s,
+                                 plan.objective, True, why, 0.0, len(plan.agv_ids), snap.stale,
+                                 self._message(0, problems, notes), problems=problems)
+            return
+        if out.fallback:
+            self.get_logger().warning(f"cycle {cycle}: fallback: {out.fallback}")
+        cmds = build_commands(plan, t, self.cells, cfg.planning.dt_s, cfg.command_validity_s,
+                              cycle, cfg.frame_id)
+        self.tracker.note_commands(cmds)
+        for c in cmds:
+            pub = self._cmd_pubs.get(c.agv_id)
+            if pub is not None:
+                pub.publish(convert.command_msg(c))
+        active = sum(1 for a in snap.snapshot.agvs if a.active)
+        self._publish_status(
+            self._now_s(), cycle, plan.backend or out.requested, out.solve_wall_s,
+            plan.objective, out.validation_ok, out.fallback,
+            executed_working_rate(plan, snap.snapshot, cfg.planning.execute_steps),
+            len(plan.agv_ids), snap.stale, self._message(active, problems, notes),
+            requested=out.requested, problems=problems)
+
+    def _message(self, active: int, problems: list[InputProblem], notes: list[str]) -> str:
+        parts = [f"{active} active"]
+        parts += [f"input {p}" for p in problems[:5]]
+        if len(problems) > 5:
+            parts.append(f"and {len(problems) - 5} more input problems")
+        parts += notes[:5]
+        return "; ".join(parts)[:2000]
+
+    def _publish_status(self, stamp_s, cycle, backend, solve_s, objective, feasible, fallback,
+                        working_rate, agv_count, stale, message, requested="",
+                        problems=()) -> None:
+        self._status_pub.publish(convert.status_msg(
+            stamp_s=stamp_s, cycle=cycle, backend=backend, solve_time_s=solve_s,
+            objective=objective, feasible=feasible, fallback=fallback,
+            working_rate=working_rate, agv_count=agv_count, stale_agvs=stale,
+            message=message))
+        d = DiagnosticStatus()
+        d.name = f"{self.get_name()}: planning"
+        d.hardware_id = "agv_fleet_manager"
+        if not feasible:
+            d.level = DiagnosticStatus.ERROR
+        elif fallback or stale or problems:
+            d.level = DiagnosticStatus.WARN
+        else:
+            d.level = DiagnosticStatus.OK
+        d.message = (fallback or message)[:500]
+        kv = {"cycle": cycle, "solver": self.cfg.solver, "backend_used": backend,
+              "solve_time_s": f"{solve_s:.4f}", "feasible": feasible, "fallback": fallback,
+              "stale_agvs": ",".join(stale), "input_problems": len(problems),
+              "input_problems_total": self.problems.total, "overruns": self._overruns,
+              "working_rate": f"{working_rate:.3f}", "message": message}
+        d.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
+        arr = DiagnosticArray()
+        arr.header.stamp = convert.s_to_time(stamp_s)
+        arr.status = [d]
+        self._diag_pub.publish(arr)
+
+    def close(self) -> None:
+        """Stop the cycle thread (bounded join) and the solver worker."""
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(timeout=5.0)
+        self.cycle_runner.shutdown()
+
+
+def main(args=None) -> int:
+    return _node.run(PlannerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,69 @@
+"""Topic names and the QoS of each topic (the table is in :mod:`agv_fleet_manager.ros`)."""
+
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+TASK_TOPIC = "/tasks"
+STATUS_TOPIC = "/planner/status"
+DIAGNOSTICS_TOPIC = "/diagnostics"
+CLOCK_TOPIC = "/clock"
+
+
+def state_topic(prefix: str, agv_id: str) -> str:
+    return f"{prefix}/{agv_id}/state"
+
+
+def command_topic(prefix: str, agv_id: str) -> str:
+    return f"{prefix}/{agv_id}/route_command"
+
+
+def _qos(depth: int, reliable: bool, latched: bool) -> QoSProfile:
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
+
+
+def state_writer_qos() -> QoSProfile:
+    """AGV state writer: reliable and latched, so that best-effort readers (the planner: the
+    latest pose wins) and reliable readers (lockstep clock, monitor: every sample, the latest
+    on joining) both match."""
+    return _qos(5, True, True)
+
+
+def state_latest_reader_qos() -> QoSProfile:
+    """The planner's AGV state reader: best-effort (a late pose is worthless), keep-last 5 so
+    that a bad sample is not silently overwritten by the next good one before it is seen."""
+    return _qos(5, False, False)
+
+
+def state_every_reader_qos() -> QoSProfile:
+    return _qos(10, True, True)
+
+
+def command_qos() -> QoSProfile:
+    """Route commands: reliable (a lost plan stops an AGV), volatile (an old plan is useless:
+    it carries valid_for)."""
+    return _qos(2, True, False)
+
+
+def task_qos() -> QoSProfile:
+    """Tasks: reliable and latched with room for one per AGV, so a planner that starts (or
+    restarts) late gets every current task."""
+    return _qos(100, True, True)
+
+
+def status_qos() -> QoSProfile:
+    """Planner status: reliable, latched (late joiners see the latest)."""
+    return _qos(10, True, True)
+
+
+def diagnostics_qos() -> QoSProfile:
+    return _qos(10, True, False)
+
+
+def clock_qos() -> QoSProfile:
+    """/clock per ROS convention (rclcpp ClockQoS, rclpy TimeSource): best-effort, depth 1."""
+    return _qos(1, False, False)
