@@ -181,12 +181,50 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=cmd_plants_check)
     b = sub.add_parser("backends", help="list solver backends and whether they can run here")
     b.set_defaults(func=cmd_backends)
+    r = sub.add_parser("replay", help="rerun the planner offline on a recorded bag, compare")
+    r.add_argument("bag")
+    r.add_argument("--plant", default=None, help="plant to replay on (default: the recorded)")
+    r.add_argument("-v", "--verbose", action="store_true", help="show differing commands")
+    r.set_defaults(func=cmd_replay)
+    rec = sub.add_parser("record", help="record the demo fleet's topics to a rosbag2 bag")
+    rec.add_argument("bag")
+    rec.add_argument("--plant", default="paper")
+    rec.add_argument("--solver", default="sa")
+    rec.add_argument("--duration", type=float, default=60.0, help="plant time (s)")
+    rec.add_argument("--seed", type=int, default=0)
+    rec.add_argument("--storage", default="mcap", choices=["mcap", "sqlite3"])
+    rec.add_argument("--kill-agv-at", type=float, default=None, help="plant time (s)")
+    rec.add_argument("--restart-planner-at", type=float, default=None, help="plant time (s)")
+    rec.set_defaults(func=cmd_record)
     d = sub.add_parser("demo", add_help=False,
                        help="the fleet as real ROS 2 nodes in separate processes "
                        "(agv-fleet demo --help)")
     d.add_argument("demo_args", nargs=argparse.REMAINDER)
     d.set_defaults(func=cmd_demo)
     return ap
+
+
+def cmd_replay(args) -> int:
+    from .bags.replay import format_result, replay
+
+    r = replay(args.bag, args.plant)
+    print(format_result(r, args.verbose))
+    return 0 if r.all_valid and r.same == len(r.cycles) else 1
+
+
+def cmd_record(args) -> int:
+    from .bags.record import record_demo
+
+    try:
+        r = record_demo(args.bag, plant=args.plant, solver=args.solver,
+                        duration_s=args.duration, seed=args.seed, storage=args.storage,
+                        kill_agv_at_s=args.kill_agv_at,
+                        restart_planner_at_s=args.restart_planner_at)
+    except RuntimeError as exc:
+        print(f"agv-fleet: error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(r, indent=2))
+    return 0
 
 
 def cmd_demo(args) -> int:  # reached only through main(), which hands demo argv over whole
