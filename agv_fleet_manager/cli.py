@@ -199,8 +199,7 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", add_help=False,
                        help="the fleet as real ROS 2 nodes in separate processes "
                        "(agv-fleet demo --help)")
-    d.add_argument("demo_args", nargs=argparse.REMAINDER)
-    d.set_defaults(func=cmd_demo)
+    d.set_defaults(func=None)  # listed for --help only: main() hands 'demo ...' over whole
     return ap
 
 
@@ -226,11 +225,6 @@ def cmd_record(args) -> int:
     print(json.dumps(r, indent=2))
     return 0
 
-
-def cmd_demo(args) -> int:  # reached only through main(), which hands demo argv over whole
-    from .ros.demo import main as demo_main  # needs rclpy and agv_fleet_msgs
-
-    return demo_main(args.demo_args)
 
 
 def main(argv=None) -> int:

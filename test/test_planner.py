@@ -95,7 +95,7 @@ def test_validator_rejection_never_published(paper_cells, config):
 def test_previous_remainder_used_after_a_good_plan(paper_cells, config):
     good = get_backend("highs")
     pl = RecedingHorizonPlanner(paper_cells, config, good, None, PlannerOptions(seed=0))
-    snap = _queue(paper_cells, n=2, gap=8)
+    snap = _queue(paper_cells, n=2, gap=3)  # at the separation: the liar's plan is unsafe
     first = pl.plan(snap)
     assert first.fallback == "" and first.advance_cells.sum() > 0
     # advance the fleet by the executed steps, then let the backend lie
@@ -109,8 +109,12 @@ def test_previous_remainder_used_after_a_good_plan(paper_cells, config):
     pl.set_backend(Liar())
     second = pl.plan(FleetSnapshot(tuple(moved), cycle=1))
     assert second.validation.ok
-    if second.backend == "previous":
-        assert np.array_equal(second.trajectories[:, 0], first.trajectories[:, E])
+    assert second.backend == "previous", second.fallback
+    assert "validator rejected liar" in second.fallback
+    rest = first.trajectories[:, E:]
+    pad = np.repeat(rest[:, -1:], E, axis=1)
+    want = np.concatenate([rest, pad], axis=1)[:, : config.horizon_steps + 1]
+    assert np.array_equal(second.trajectories, want)
 
 
 def test_unsafe_snapshot_means_emergency_hold(paper_cells, config):

@@ -236,6 +236,7 @@ class Simulator:
         cycle = 0
         deadlock_steps = max(1, int(round(self.deadlock_timeout_s / dt)))
         busy_steps = 0
+        busy_agv = np.zeros(n)  # steps each AGV had a task
         while step < steps_total:
             snap = self.snapshot(cycle, step * dt)
             plan = self.controller.plan(snap)
@@ -271,7 +272,9 @@ class Simulator:
                         if a.still_steps >= deadlock_steps and not a.stalled:
                             a.stalled = True
                             deadlocks += 1
-                busy_steps += sum(a.has_task for a in self.agvs)
+                busy = np.array([a.has_task for a in self.agvs])
+                busy_steps += int(busy.sum())
+                busy_agv += busy
                 for a in self.agvs:
                     if not a.loop and not a.done and a.index == len(a.route) - 1:
                         self.tasks_done += 1
@@ -311,8 +314,8 @@ class Simulator:
             validator_rejections=rejections,
             wall_s=wall,
             waiting_s_per_cell=wait_cell,
-            per_agv_waiting_rate={a.agv_id: float(w / max(step, 1))
-                                  for a, w in zip(self.agvs, waiting_steps)},
+            per_agv_waiting_rate={a.agv_id: float(w / max(b, 1))
+                                  for a, w, b in zip(self.agvs, waiting_steps, busy_agv)},
         )
 
     def _check_motion(self, prev, new, in_contact, in_near):

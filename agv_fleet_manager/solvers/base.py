@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ..core.problem import RouteProblem, conflict_lists, greedy_repair
+from ..core.problem import RouteProblem, greedy_repair
 
 
 class BackendError(RuntimeError):
@@ -90,6 +90,24 @@ def check_time_limit(time_limit_s) -> float:
     ):
         raise ValueError(f"'time_limit_s' should be a number > 0: value = {time_limit_s!r}")
     return float(time_limit_s)
+
+
+def check_int(backend: str, key: str, val, minimum: int = 1, optional: bool = False) -> None:
+    """A backend option that must be an integer >= ``minimum`` (or None when ``optional``)."""
+    if optional and val is None:
+        return
+    if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < minimum:
+        what = "None or an integer" if optional else "an integer"
+        raise ValueError(f"{backend}: {key} must be {what} >= {minimum}, got {val!r}")
+
+
+def check_positive(backend: str, key: str, val, optional: bool = False) -> None:
+    """A backend option that must be a number > 0 (or None when ``optional``)."""
+    if optional and val is None:
+        return
+    if isinstance(val, bool) or not isinstance(val, (int, float)) or not val > 0:
+        what = "None or a number" if optional else "a number"
+        raise ValueError(f"{backend}: {key} must be {what} > 0, got {val!r}")
 
 
 def lazy_import(module: str, package_hint: str):
@@ -224,5 +242,3 @@ def decode_samples(problem: RouteProblem, X: np.ndarray, name: str) -> SolveResu
     )
 
 
-# The repair is model-level (the penalties use it too); it lives in the core.
-__all__ = ["conflict_lists", "greedy_repair"]

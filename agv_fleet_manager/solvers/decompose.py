@@ -123,10 +123,9 @@ class DecomposingBackend(Backend):
                 r = self.inner.solve(sub, time_limit_s=time_limit_s,
                                      seed=None if seed is None else (seed + k) % 2**32)
                 results.append((r.choice, r.optimal, r.feasible, r.status))
-        for sub, (local_choice, opt, feas, status) in zip(subs, results):
-            agvs = sub.cand_agv[local_choice]  # local AGV index of each choice
-            glob_agv = np.concatenate([comps[k] for k in groups[subs.index(sub)]])
-            choice[glob_agv[agvs]] = sub.global_index[local_choice]
+        for group, sub, (local_choice, opt, feas, status) in zip(groups, subs, results):
+            glob_agv = np.concatenate([comps[k] for k in group])  # sub's AGVs, in its order
+            choice[glob_agv[sub.cand_agv[local_choice]]] = sub.global_index[local_choice]
             optimal = optimal and bool(opt)
             feasible = feasible and bool(feas)
             statuses[status] = statuses.get(status, 0) + 1

@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from .base import QuboBackend, bqm_to_matrix, check_seed, lazy_import
+from .base import QuboBackend, bqm_to_matrix, check_int, check_seed, lazy_import
 
 
 class SimulatedAnnealingBackend(QuboBackend):
@@ -29,8 +29,7 @@ class SimulatedAnnealingBackend(QuboBackend):
                  beta_schedule_type: str = "geometric"):
         super().__init__()
         for key, val in (("num_reads", num_reads), ("num_sweeps", num_sweeps), ("batch", batch)):
-            if isinstance(val, bool) or not isinstance(val, int) or val < 1:
-                raise ValueError(f"sa: {key} must be an integer >= 1, got {val!r}")
+            check_int("sa", key, val)
         if beta_schedule_type not in ("geometric", "linear"):
             raise ValueError(
                 f"sa: beta_schedule_type must be 'geometric' or 'linear', got "

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from .base import QuboBackend, bqm_to_matrix, check_seed, lazy_import
+from .base import QuboBackend, bqm_to_matrix, check_int, check_positive, check_seed, lazy_import
 
 
 class SqaBackend(QuboBackend):
@@ -36,12 +36,9 @@ class SqaBackend(QuboBackend):
         super().__init__()
         for key, val in (("num_reads", num_reads), ("num_sweeps", num_sweeps),
                          ("trotter", trotter)):
-            if isinstance(val, bool) or not isinstance(val, int) or val < 1:
-                raise ValueError(f"sqa: {key} must be an integer >= 1, got {val!r}")
+            check_int("sqa", key, val)
         for key, val in (("beta", beta), ("gamma", gamma)):
-            if val is not None and (isinstance(val, bool) or not isinstance(val, (int, float))
-                                    or not val > 0):
-                raise ValueError(f"sqa: {key} must be None or a number > 0, got {val!r}")
+            check_positive("sqa", key, val, optional=True)
         self.num_reads = num_reads
         self.num_sweeps = num_sweeps
         self.trotter = trotter

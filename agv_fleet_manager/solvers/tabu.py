@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from .base import QuboBackend, bqm_to_matrix, check_seed, lazy_import
+from .base import QuboBackend, bqm_to_matrix, check_int, check_seed, lazy_import
 
 
 class TabuBackend(QuboBackend):
@@ -29,13 +29,9 @@ class TabuBackend(QuboBackend):
                  reads_per_call: int = 4):
         super().__init__()
         for key, val in (("num_reads", num_reads), ("reads_per_call", reads_per_call)):
-            if isinstance(val, bool) or not isinstance(val, int) or val < 1:
-                raise ValueError(f"tabu: {key} must be an integer >= 1, got {val!r}")
-        if isinstance(num_restarts, bool) or not isinstance(num_restarts, int) or num_restarts < 0:
-            raise ValueError(f"tabu: num_restarts must be an integer >= 0, got {num_restarts!r}")
-        if tenure is not None and (isinstance(tenure, bool) or not isinstance(tenure, int)
-                                   or tenure < 1):
-            raise ValueError(f"tabu: tenure must be None or an integer >= 1, got {tenure!r}")
+            check_int("tabu", key, val)
+        check_int("tabu", "num_restarts", num_restarts, minimum=0)
+        check_int("tabu", "tenure", tenure, optional=True)
         self.num_reads = num_reads
         self.num_restarts = num_restarts
         self.tenure = tenure
