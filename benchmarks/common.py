@@ -159,3 +159,42 @@ def crossing_instance(n_binaries: int, seed: int, config: PlanningConfig | None 
     if p.num_variables != n_binaries:
         raise RuntimeError(f"instance has {p.num_variables} binaries, wanted {n_binaries}")
     return p, {"grid": [cols, rows], "pairs": pairs, "active": a, "inactive": b}
+
+
+def load_tts(results: Path) -> dict | None:
+    """``tts.json`` merged with every further ``tts?*.json`` run in ``results``.
+
+    A further run may repeat a (size, backend) with more instances (e.g. 100 instances where
+    the main run had 3): per (size, backend) the record from the run with the most instances
+    is kept, so the table shows each measurement once. Commands and wall times add up.
+    """
+    results = Path(results)
+    main = results / "tts.json"
+    if not main.exists():
+        return None
+    t = json.loads(main.read_text())
+    best: dict[tuple[int, str], dict] = {}
+    order: list[tuple[int, str]] = []
+    runs = [t] + [json.loads(f.read_text()) for f in sorted(results.glob("tts?*.json"))]
+    for k, run in enumerate(runs):
+        if k:
+            t["command"] += f"`, `.venv/bin/python {run['command']}"
+            t["wall_s"] += run["wall_s"]
+        for r in run["records"]:
+            key = (r["size"], r["backend"])
+            if key not in best:
+                order.append(key)
+            old = best.get(key)
+            measured, old_measured = "note" not in r or "p0" in r, old is not None and (
+                "note" not in old or "p0" in old)
+            if old is None or (measured and not old_measured) or (
+                    measured == old_measured and r["instances"] > old["instances"]):
+                best[key] = r
+    t["records"] = [best[k] for k in sorted(order, key=lambda k: (k[0], order.index(k)))]
+    t["instances_by_size"] = {}
+    for r in t["records"]:
+        if "p0" in r:
+            s = t["instances_by_size"].setdefault(r["size"], set())
+            s.add(r["instances"])
+    t["instances_by_size"] = {k: sorted(v) for k, v in t["instances_by_size"].items()}
+    return t

@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from benchmarks.common import PAPER_PLANT  # noqa: E402
+from benchmarks.common import PAPER_PLANT, load_tts  # noqa: E402
 
 
 def tts_figure(result: dict, path: Path) -> Path:
@@ -121,11 +121,8 @@ def main(argv=None):
     if a.gif_duration is None:
         a.gif_duration = 20.0 if a.quick else 200.0
     written = []
-    tts_json = a.results / "tts.json"
-    if tts_json.exists():
-        t = json.loads(tts_json.read_text())
-        for f in sorted(a.results.glob("tts?*.json")):  # further runs: add their records
-            t["records"] += json.loads(f.read_text())["records"]
+    t = load_tts(a.results)
+    if t is not None:
         written.append(tts_figure(t, a.out / "tts.png"))
     wr_json = a.results / "working_rates.json"
     if wr_json.exists():

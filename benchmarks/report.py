@@ -18,6 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks import tts as tts_mod  # noqa: E402
 from benchmarks import working_rates as wr_mod  # noqa: E402
+from benchmarks.common import load_tts  # noqa: E402
 
 
 def _rel(p: Path, md: Path) -> str:
@@ -57,8 +58,8 @@ def build(results: Path, figures: Path, md: Path) -> str:
          f"`{_rel(results, md)}/`; do not edit by hand. Paper: Ohzeki, Miki, Miyama, Terabe, "
          "*Control of automated guided vehicles without collision by quantum annealer and "
          "digital devices*, Frontiers in Computer Science 2019 (arXiv 1812.01532).", ""]
-    wr_json, tts_json = results / "working_rates.json", results / "tts.json"
-    extra = [json.loads(f.read_text()) for f in sorted(results.glob("tts?*.json"))]
+    wr_json = results / "working_rates.json"
+    t = load_tts(results)
     if wr_json.exists():
         wr = json.loads(wr_json.read_text())
         L += ["## Working rates (the paper's Table 1)", "",
@@ -82,17 +83,15 @@ def build(results: Path, figures: Path, md: Path) -> str:
                   "Circle area ∝ the time AGVs stood waiting there (first run of each "
                   "controller).", ""]
             L += [f"![{p.stem}]({_rel(p, md)})" for p in maps] + [""]
-    if tts_json.exists():
-        t = json.loads(tts_json.read_text())
-        for e in extra:  # further runs (other backends or sizes): their records are added
-            t["records"] += e["records"]
-            t["command"] += f"`, `.venv/bin/python {e['command']}"
-            t["wall_s"] += e["wall_s"]
+    if t is not None:
+        per_size = ", ".join(f"{s}: {'/'.join(map(str, n))}"
+                             for s, n in t["instances_by_size"].items())
         L += ["## Solver study: P0, time per sample, TTS(0.99) (the paper's Fig. 5)", "",
               "Instances: pairs of AGVs approaching a shared intersection of a ring-grid plant "
               "from two lanes, 0.5-2 m short of it (`benchmarks/common.crossing_instance`); "
               "binaries = 6 per active AGV plus 1 per inactive AGV (so 9 = 1 active + 3 "
-              f"inactive). Instances per size: {t['instances']}. OPT is proven by HiGHS. "
+              f"inactive). Instances per size (binaries: instances): {per_size}. OPT is proven "
+              "by HiGHS on each instance. "
               "Exact solvers: time of the solver's run on a prebuilt model, single thread; "
               "'decoded opt' is the share of solves whose decoded plan reached OPT "
               "(exact solvers: share proven optimal; samplers "
