@@ -37,6 +37,8 @@ setup(
             "task_dispatcher = agv_fleet_manager.ros.task_dispatcher_node:main",
             "sim_clock = agv_fleet_manager.ros.sim_clock_node:main",
             "fleet_monitor = agv_fleet_manager.ros.monitor_node:main",
+            "bag_recorder = agv_fleet_manager.ros.recorder_node:main",
+            "replay_driver = agv_fleet_manager.ros.replay_driver_node:main",
         ],
     },
 )

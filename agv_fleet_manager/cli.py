@@ -185,6 +185,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("bag")
     r.add_argument("--plant", default=None, help="plant to replay on (default: the recorded)")
     r.add_argument("-v", "--verbose", action="store_true", help="show differing commands")
+    r.add_argument("--live", action="store_true",
+                   help="through live topics: a planner node and a replay driver node per "
+                   "planner epoch of the bag (needs the ROS 2 setup)")
+    r.add_argument("--domain-id", type=int, default=None, help="ROS_DOMAIN_ID for --live")
     r.set_defaults(func=cmd_replay)
     rec = sub.add_parser("record", help="record the demo fleet's topics to a rosbag2 bag")
     rec.add_argument("bag")
@@ -204,11 +208,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_replay(args) -> int:
-    from .bags.replay import format_result, replay
+    from .bags.replay import format_result, replay, replay_live
 
-    r = replay(args.bag, args.plant)
+    if args.live:
+        try:
+            r = replay_live(args.bag, args.plant, domain_id=args.domain_id)
+        except RuntimeError as exc:  # ROS setup missing, a node died, a timeout
+            print(f"agv-fleet replay --live: {exc}", file=sys.stderr)
+            return 1
+    else:
+        r = replay(args.bag, args.plant)
     print(format_result(r, args.verbose))
-    return 0 if r.all_valid and r.same == len(r.cycles) else 1
+    return 0 if r.all_valid and r.cycles and not r.different else 1
 
 
 def cmd_record(args) -> int:

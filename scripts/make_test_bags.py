@@ -3,7 +3,9 @@
     .venv/bin/python scripts/make_test_bags.py [--duration 30]
 
 Bags (rosbag2 directories, MCAP): demo_normal (plain run), demo_agv_silent (the last AGV's
-process is killed mid-run), demo_planner_restart (the planner is killed and restarted).
+process is killed mid-run), demo_planner_restart (the planner is killed at a third of the
+duration and restarted; twice the duration). The planner publishes, with each cycle's status,
+the instant and the inputs it planned from, so every bag replays exactly.
 """
 
 from __future__ import annotations
@@ -30,9 +32,12 @@ def main() -> int:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     d = a.duration
+    # The restarted planner needs about 15-20 s of plant time (the lockstep clock runs ~12x
+    # real time) before DDS has matched it with every AGV: its bag runs longer, so that it
+    # also holds real plans after the restart.
     jobs = {"demo_normal": {},
             "demo_agv_silent": {"kill_agv_at_s": d / 2},
-            "demo_planner_restart": {"restart_planner_at_s": d / 3}}
+            "demo_planner_restart": {"restart_planner_at_s": d / 3, "duration_s": 2 * d}}
     only = sys.argv[sys.argv.index("--only") + 1:] if "--only" in sys.argv else list(jobs)
     jobs = {k: v for k, v in jobs.items() if k in only}
     for name in jobs:
@@ -40,7 +45,8 @@ def main() -> int:
 
     def one(item):
         name, kw = item
-        return record_demo(out / name, plant="paper", solver="sa", seed=0, duration_s=d,
+        kw = {"duration_s": d, **kw}
+        return record_demo(out / name, plant="paper", solver="sa", seed=0,
                            domain_id=150 + len(name) % 7 + list(jobs).index(name), **kw)
 
     with ThreadPoolExecutor(3) as ex:

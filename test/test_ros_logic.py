@@ -781,3 +781,18 @@ def test_ros_layer_is_lint_clean():
     r = subprocess.run([str(ruff), "check", *map(str, files)], capture_output=True, text=True,
                        cwd=ROOT)
     assert r.returncode == 0, r.stdout
+
+
+def test_snapshot_lists_the_inputs_it_was_built_from(tracker, paper_plant, paper_cells):
+    """Per expected AGV: the newest state stamp heard (also a bad one) and its task — what
+    the status publishes so that a bag replays exactly."""
+    ids = [f.agv_id for f in paper_plant.fleet]
+    a, b = ids[0], ids[1]
+    assert tracker.update_state(report(a, 2.0, start_xy(paper_plant, paper_cells, a))) is None
+    assert tracker.update_state(report(b, 2.5, (1e4, 1e4))) is not None  # off the plant
+    res = tracker.snapshot(3.0, 1, 5.0)
+    inputs = {x[0]: x[1:] for x in res.inputs}
+    assert list(inputs) == ids
+    assert inputs[a][0] == 2.0 and inputs[b][0] == 2.5
+    assert all(inputs[c][0] is None for c in ids[2:])
+    assert all(inputs[c][1] for c in ids)  # every AGV has its loop task

@@ -138,6 +138,13 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None,
             if c.msgtype not in ts.types:
                 raise BagError(f"{path}: unknown message type {c.msgtype!r} on topic "
                                f"{c.topic!r}")
+            ours = ts.hash_rihs01(c.msgtype) if c.msgtype.startswith(PACKAGE + "/") else None
+            if ours and str(c.digest).startswith("RIHS01_") and c.digest != ours:
+                raise BagError(
+                    f"{path}: {c.msgtype} on {c.topic!r} was recorded with another definition "
+                    f"of the message than this version's msg_defs (type hash {c.digest} in "
+                    f"the bag, {ours} here); record the bag again with this version "
+                    "(shipped test bags: scripts/make_test_bags.py)")
         wanted = set(topics) if topics is not None else None
         conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
         try:

@@ -44,6 +44,8 @@ class CycleResult:
     fallback: str
     recorded_fallback: str
     differences: list[str] = field(default_factory=list)
+    compared: bool = True  # False: no recorded commands to compare with (see note)
+    note: str = ""
 
 
 @dataclass
@@ -58,7 +60,11 @@ class ReplayResult:
 
     @property
     def same(self) -> int:
-        return sum(c.same for c in self.cycles)
+        return sum(c.compared and c.same for c in self.cycles)
+
+    @property
+    def different(self) -> int:
+        return sum(c.compared and not c.same for c in self.cycles)
 
     @property
     def all_valid(self) -> bool:
@@ -103,114 +109,206 @@ def load_inputs(bag: str | Path, plant: str | None = None):
     return meta, pl, plant_path, msgs
 
 
-def replay(bag: str | Path, plant: str | None = None, progress=None) -> ReplayResult:
-    """Replay ``bag`` offline; see the module doc."""
-    from ..control.factory import make_controller
-    from ..core.cells import CellGraph
-    from ..core.routes import RouteDatabase
-    from ..ros.config import planner_config_from_params
-    from ..ros.planner_logic import (
-        CommandSpec,
-        FleetTracker,
-        PlanningCycle,
-        StateReport,
-        TaskSpec,
-        WaypointSpec,
-        build_commands,
-    )
+@dataclass
+class Epoch:
+    """One planner's lifetime in a bag (a restart starts a new one)."""
 
-    t_wall = time.perf_counter()
+    index: int
+    start_ns: int  # bag time of its first status (cycle 0)
+    start_s: float  # its clock then (plant time; 0 before the first /clock)
+    cmds: dict = field(default_factory=lambda: defaultdict(list))  # cycle -> [CommandSpec]
+    status: dict = field(default_factory=dict)  # cycle -> PlannerStatus message
+
+
+@dataclass
+class BagInputs:
+    """A fleet bag split into what the planner heard and what it decided."""
+
+    meta: dict
+    plant: object
+    plant_path: Path
+    epochs: list[Epoch]
+    # in bag order: (bag time, AGV, StateReport, message) and (bag time, TaskSpec, message)
+    states: list[tuple[int, str, object, object]]
+    tasks: list[tuple[int, object, object]]
+    clock_s: list[float]  # recorded /clock values, sorted, unique
+
+
+def parse_bag(bag: str | Path, plant: str | None = None, prefix: str | None = None
+              ) -> BagInputs:
+    """Read a fleet bag into :class:`BagInputs` (raises :class:`BagError` when unusable)."""
+    from ..ros.planner_logic import CommandSpec, StateReport, TaskSpec, WaypointSpec
+
     meta, pl, plant_path, msgs = load_inputs(bag, plant)
-    params = dict(meta.get("planner", {}))
-    params["plant_file"] = str(plant_path)
-    fleet_ids = [f.agv_id for f in pl.fleet]
-    cfg = planner_config_from_params(params, pl.params, fleet_ids)
-    cells = CellGraph(pl, cfg.planning.cell_length_m)
-    routes = RouteDatabase(cells)
-    prefix = cfg.agv_topic_prefix
-
-    # Inputs and recorded decisions, split into planner epochs (restart: status cycle 0).
-    epochs: list[dict] = []
-    tasks: list[tuple[int, TaskSpec]] = []
+    prefix = prefix or meta.get("planner", {}).get("agv_topic_prefix", "/agv")
+    epochs: list[Epoch] = []
     for m in msgs:
         if m.topic == STATUS_TOPIC and int(m.data.cycle) == 0:
-            epochs.append({"start_ns": m.timestamp_ns, "states": [], "cmds": defaultdict(list),
-                           "status": {}})
+            epochs.append(Epoch(len(epochs), m.timestamp_ns, _s(m.data.header.stamp)))
     if not epochs:
         raise BagError(f"{bag}: no planner start (status with cycle 0) recorded")
-    starts = [e["start_ns"] for e in epochs]
+    starts = [e.start_ns for e in epochs]
 
-    def epoch_of(t_ns: int) -> dict | None:
+    def epoch_of(t_ns: int) -> Epoch | None:
         k = None
         for i, s in enumerate(starts):
             if s <= t_ns:
                 k = i
         return None if k is None else epochs[k]
 
+    states, tasks, clock = [], [], set()
     for m in msgs:
         if m.topic == TASK_TOPIC:
             d = m.data
             tasks.append((m.timestamp_ns, TaskSpec(d.task_id, d.agv_id, tuple(d.stations),
-                                                   bool(d.loop), d.route)))
-            continue
-        e = epoch_of(m.timestamp_ns)
-        if m.topic.endswith("/state"):
+                                                   bool(d.loop), d.route), d))
+        elif m.topic == "/clock":
+            clock.add(_s(m.data.clock))
+        elif m.topic.endswith("/state"):
             d, q = m.data, m.data.pose.orientation
             a = m.topic[len(prefix) + 1:].split("/")[0]
-            r = StateReport(d.agv_id, _s(d.header.stamp), float(d.pose.position.x),
-                            float(d.pose.position.y), float(d.speed_mps), int(d.status),
-                            (float(q.x), float(q.y), float(q.z), float(q.w)), d.task_id)
-            for ep in epochs:  # a planner started later still gets it if it was running
-                if ep["start_ns"] <= m.timestamp_ns:
-                    ep["states"].append((a, r))
+            states.append((m.timestamp_ns, a, StateReport(
+                d.agv_id, _s(d.header.stamp), float(d.pose.position.x),
+                float(d.pose.position.y), float(d.speed_mps), int(d.status),
+                (float(q.x), float(q.y), float(q.z), float(q.w)), d.task_id), d))
+        elif (e := epoch_of(m.timestamp_ns)) is None:
             continue
-        if e is None:
-            continue
-        if m.topic.endswith("/route_command"):
+        elif m.topic.endswith("/route_command"):
             d = m.data
             wps = tuple(WaypointSpec(_s(w.stamp), float(w.position.x), float(w.position.y),
                                      int(w.cell)) for w in d.waypoints)
-            e["cmds"][int(d.plan_id)].append(CommandSpec(
+            e.cmds[int(d.plan_id)].append(CommandSpec(
                 d.agv_id, int(d.plan_id), _s(d.header.stamp), wps, _s(d.valid_for),
                 bool(d.hold), d.header.frame_id))
         elif m.topic == STATUS_TOPIC and int(m.data.cycle) > 0:
-            e["status"][int(m.data.cycle)] = m.data
+            e.status[int(m.data.cycle)] = m.data
+    return BagInputs(meta, pl, plant_path, epochs, states, tasks, sorted(clock))
+
+
+def recorded_inputs(st) -> dict[str, tuple[float | None, str]] | None:
+    """AGV -> (newest state stamp heard or None, task id) from a status message; None when
+    the bag's planner did not publish its inputs."""
+    ids = list(getattr(st, "input_agvs", []) or [])
+    if not ids:
+        return None
+    stamps = list(st.input_state_stamps_s)
+    return {a: (None if t < 0 else float(t), k)
+            for a, t, k in zip(ids, stamps, st.input_task_ids)}
+
+
+class InputFeed:
+    """Which recorded states and tasks a planner of one epoch is given, in order.
+
+    With the inputs the planner published in its status (``input_*`` fields), exactly what
+    it had heard: an AGV's states up to the stamp it reported, and from its first report in
+    this epoch on (a restarted planner hears an AGV only once DDS has matched them); each
+    task once it shows in the inputs. Bags without those fields: everything stamped up to the
+    cycle instant (and every task recorded by then).
+    """
+
+    def __init__(self, data: BagInputs, epoch: Epoch):
+        self.data, self.epoch = data, epoch
+        self._fed_state: dict[str, float] = {}
+        self._si = 0
+        self._ti = 0
+        self._prev_t = epoch.start_s - EPS
+        self._by_agv: dict[str, list] = defaultdict(list)  # bag order per AGV
+        for e in data.states:
+            self._by_agv[e[1]].append(e)
+        self._ptr: dict[str, int] = {}
+
+    def due(self, t: float, st, task_of) -> tuple[list, list]:
+        """(task entries, state entries) of :class:`BagInputs` to give, in this order, before
+        the cycle at instant ``t`` whose recorded status is ``st``; ``task_of(agv)`` is the
+        task id the planner holds now."""
+        inputs = recorded_inputs(st) if st is not None else None
+        tasks, states = [], []
+        if inputs is None:
+            t_ns = int(round(t * 1e9))
+            while self._ti < len(self.data.tasks) and (
+                    self.data.tasks[self._ti][0] <= max(t_ns, self.epoch.start_ns)):
+                tasks.append(self.data.tasks[self._ti])
+                self._ti += 1
+            while self._si < len(self.data.states):
+                entry = self.data.states[self._si]
+                if entry[0] < self.epoch.start_ns:
+                    self._si += 1
+                    continue
+                if entry[2].stamp_s > t + EPS:
+                    break
+                states.append(entry)
+                self._si += 1
+            return tasks, states
+        for a, (_, task_id) in inputs.items():
+            if task_id and task_of(a) != task_id:
+                found = [e for e in self.data.tasks
+                         if e[1].agv_id == a and e[1].task_id == task_id]
+                if not found:
+                    raise BagError(f"{self.data.plant_path}: the planner had task {task_id!r} "
+                                   f"for {a}, but the bag has no such task message")
+                tasks.append(found[-1])
+        for a, (stamp, _) in inputs.items():
+            if stamp is None:
+                continue
+            lo = self._fed_state.get(a, self._prev_t)
+            mine, i = self._by_agv.get(a, []), self._ptr.get(a, 0)
+            while i < len(mine) and mine[i][2].stamp_s <= stamp + EPS:
+                e = mine[i]
+                if e[2].stamp_s > lo + EPS and e[0] >= self.epoch.start_ns:
+                    states.append(e)
+                i += 1
+            self._ptr[a] = i
+            self._fed_state[a] = max(lo, stamp)
+        self._prev_t = t
+        return tasks, states
+
+
+def replay(bag: str | Path, plant: str | None = None, progress=None) -> ReplayResult:
+    """Replay ``bag`` offline; see the module doc."""
+    from ..control.factory import make_controller
+    from ..core.cells import CellGraph
+    from ..core.routes import RouteDatabase
+    from ..ros.config import planner_config_from_params
+    from ..ros.planner_logic import FleetTracker, PlanningCycle, build_commands
+
+    t_wall = time.perf_counter()
+    data = parse_bag(bag, plant)
+    pl = data.plant
+    params = dict(data.meta.get("planner", {}))
+    params["plant_file"] = str(data.plant_path)
+    cfg = planner_config_from_params(params, pl.params, [f.agv_id for f in pl.fleet])
+    cells = CellGraph(pl, cfg.planning.cell_length_m)
+    routes = RouteDatabase(cells)
 
     results: list[CycleResult] = []
     skipped: list[str] = []
-    for k, ep in enumerate(epochs):
+    for ep in data.epochs:
+        k = ep.index
         tracker = FleetTracker(cells, routes, cfg.agv_ids, cfg.planning,
                                cfg.off_plant_tolerance_m)
         ctl = make_controller(cfg.solver, pl, cells, cfg.planning, seed=cfg.seed,
                               time_limit_s=cfg.time_limit_s, backup=cfg.backup_solver or None,
                               zone_radius_m=cfg.zone_radius_m)
         runner = PlanningCycle(ctl, cells, cfg.planning)
-        states = ep["states"]
-        si = 0
-        fed_tasks = 0
-        last = max(list(ep["cmds"]) + list(ep["status"]) + [0])
+        feed = InputFeed(data, ep)
+
+        def task_of(a, tracker=tracker):
+            tr = tracker.tracks.get(a)
+            return tr.task.task_id if tr is not None and tr.task is not None else ""
+
         try:
-            for cycle in range(1, last + 1):
-                rec = ep["cmds"].get(cycle)
-                st = ep["status"].get(cycle)
-                if not rec:
-                    why = ("no plan: no AGV state" if st is not None and not st.agv_count
-                           else "not published (late)" if st is not None else "not recorded")
-                    skipped.append(f"epoch {k} cycle {cycle}: {why}")
-                    if st is not None and st.agv_count:
-                        # the node ran it but discarded it: its controller state moved on;
-                        # the instant is unknown here, so replay cannot follow exactly
-                        skipped[-1] += " (controller state may diverge from here)"
+            for cycle in sorted(set(ep.cmds) | set(ep.status)):
+                rec = ep.cmds.get(cycle)
+                st = ep.status.get(cycle)
+                t = getattr(st, "cycle_instant_s", 0.0) if st is not None else 0.0
+                t = t or (rec[0].stamp_s if rec else None)
+                if t is None:
+                    skipped.append(f"epoch {k} cycle {cycle}: its instant is not recorded")
                     continue
-                t = rec[0].stamp_s
-                t_ns = int(round(t * 1e9))
-                while fed_tasks < len(tasks) and (tasks[fed_tasks][0] <= t_ns
-                                                  or tasks[fed_tasks][0] <= ep["start_ns"]):
-                    tracker.set_task(tasks[fed_tasks][1])
-                    fed_tasks += 1
-                while si < len(states) and states[si][1].stamp_s <= t + EPS:
-                    tracker.update_state(states[si][1], states[si][0])
-                    si += 1
+                _feed(tracker, *feed.due(t, st, task_of))
+                if st is not None and not st.agv_count:
+                    skipped.append(f"epoch {k} cycle {cycle}: no plan: no AGV state")
+                    continue
                 snap = tracker.snapshot(t, cycle, cfg.stale_after_s)
                 if snap.missing and cfg.require_all_agvs:
                     out = runner.hold(snap.snapshot, "missing " + ", ".join(snap.missing))
@@ -218,14 +316,21 @@ def replay(bag: str | Path, plant: str | None = None, progress=None) -> ReplayRe
                     out = runner.run(snap.snapshot, cfg.deadline_s)
                 cmds = build_commands(out.plan, t, cells, cfg.planning.dt_s,
                                       cfg.command_validity_s, cycle, cfg.frame_id)
-                mine = {c.agv_id: _cmd_key(c) for c in cmds}
-                theirs = {c.agv_id: _cmd_key(c) for c in rec}
-                diffs = [f"{a}: recorded {theirs.get(a)} replayed {mine.get(a)}"
-                         for a in sorted(set(mine) | set(theirs)) if mine.get(a) != theirs.get(a)]
-                tracker.note_commands(rec)  # what the AGVs were actually told
+                note, diffs = "", []
+                if st is not None and st.backend == "previous":  # the node's late plan
+                    runner.discard()
+                    note = "ready late, not published by the planner: replayed and discarded"
+                elif rec:
+                    diffs = compare_commands(rec, cmds)
+                    tracker.note_commands(rec)  # what the AGVs were actually told
+                else:
+                    tracker.note_commands(cmds)
+                    note = ("published, but not in the bag (the recorder had not matched the "
+                            "planner's publishers yet): nothing to compare")
                 results.append(CycleResult(
                     k, cycle, t, not diffs, bool(out.validation_ok), out.solve_wall_s,
-                    out.fallback, "" if st is None else st.fallback, diffs))
+                    out.fallback, "" if st is None else st.fallback, diffs,
+                    compared=not note, note=note))
                 if progress:
                     progress(results[-1])
         finally:
@@ -234,21 +339,162 @@ def replay(bag: str | Path, plant: str | None = None, progress=None) -> ReplayRe
                         time.perf_counter() - t_wall, skipped)
 
 
+def check_commands(cmds, cells, cfg) -> tuple[bool, str]:
+    """Independent safety check of one cycle's received route commands: every AGV's timed
+    cells as a plan for :class:`~agv_fleet_manager.core.validator.PlanValidator` (moves
+    along lanes within the speed limit; the safety distance at every step and half step)."""
+    import numpy as np
+
+    from ..core.types import AgvSnapshot, FleetSnapshot
+    from ..core.validator import PlanValidator
+
+    if not cmds:
+        return True, "no commands"
+    lens = {len(c.waypoints) for c in cmds}
+    if len(lens) != 1 or 0 in lens:
+        return False, f"commands of one cycle have {sorted(lens)} waypoints"
+    traj = np.array([[w.cell for w in c.waypoints] for c in cmds], dtype=np.int64)
+    snap = FleetSnapshot(tuple(AgvSnapshot(c.agv_id, tuple(int(x) for x in row), True)
+                               for c, row in zip(cmds, traj)))
+    v = PlanValidator(cells, cfg.safety_distance_m, cfg.speed_mps, cfg.dt_s)
+    res = v.validate(snap, traj, allow_preexisting=True)
+    return res.ok, res.summary()
+
+
+def replay_live(bag: str | Path, plant: str | None = None, *, domain_id: int | None = None,
+                timeout_s: float = 600.0, progress=None, log_dir: str | None = None
+                ) -> ReplayResult:
+    """Replay ``bag`` through live topics: per planner epoch, a fresh ``planner`` node
+    (``use_sim_time``, the recorded parameters) and a ``replay_driver`` node that feeds it
+    the recorded inputs in lockstep (:mod:`agv_fleet_manager.ros.replay_driver_node`). Each
+    cycle's received commands are compared with the recorded ones and checked with the
+    independent validator; solve time is the planner's reported one."""
+    import tempfile
+
+    import yaml
+
+    from ..core.cells import CellGraph
+    from ..ros import demo
+    from ..ros import env as ros_env
+    from ..ros.config import planner_config_from_params
+    from ..ros.planner_logic import CommandSpec, WaypointSpec
+
+    t_wall = time.perf_counter()
+    data = parse_bag(bag, plant)
+    pl = data.plant
+    params = dict(data.meta.get("planner", {}))
+    params["plant_file"] = str(data.plant_path)
+    cfg = planner_config_from_params(params, pl.params, [f.agv_id for f in pl.fleet])
+    cells = CellGraph(pl, cfg.planning.cell_length_m)
+    domain_id = demo.default_domain_id() if domain_id is None else domain_id
+    env = ros_env.ros_environment(domain_id)
+    why = ros_env.ros_import_problem(env)
+    if why:
+        raise RuntimeError(why)
+    logs = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="agv_fleet_replay_"))
+    logs.mkdir(parents=True, exist_ok=True)
+    pfile = logs / "planner_params.yaml"
+    pfile.write_text(yaml.safe_dump({"planner": {"ros__parameters": {
+        **{k: v for k, v in params.items() if v is not None and v != []},
+        "use_sim_time": True}}}))
+    results: list[CycleResult] = []
+    skipped: list[str] = []
+    deadline = time.monotonic() + timeout_s
+    for ep in data.epochs:
+        fleet = demo.Fleet(log_dir=logs)
+        try:
+            fleet.start(f"planner_{ep.index}", ros_env.node_command(
+                "planner_node", "--params-file", str(pfile)), env)
+            drv = fleet.start(f"replay_driver_{ep.index}", ros_env.node_command(
+                "replay_driver_node", *demo.ros_params(
+                    bag_path=str(Path(bag).resolve()), plant_file=str(data.plant_path),
+                    epoch=ep.index)), env, pipe=True)
+            lines = demo.JsonLines(drv.popen.stdout)
+            while True:
+                left = deadline - time.monotonic()
+                try:
+                    ev = lines.get(timeout_s=max(0.1, left))
+                except Exception:  # noqa: BLE001 - queue.Empty: out of time
+                    raise RuntimeError(f"live replay of {bag} took longer than {timeout_s} s"
+                                       f" (logs in {logs})") from None
+                if ev is None:
+                    dead = [f"{p.name} (exit {p.popen.poll()}): {demo.log_tail(p.log, 5)}"
+                            for p in fleet.dead()]
+                    raise RuntimeError(f"the replay driver ended without finishing epoch "
+                                       f"{ep.index}; {dead or 'no process died'} (logs in "
+                                       f"{logs})")
+                if ev.get("event") == "error":
+                    raise RuntimeError(f"live replay of {bag}, epoch {ep.index}: "
+                                       f"{ev['error']} (logs in {logs})")
+                if ev.get("event") == "done":
+                    break
+                if ev.get("event") != "cycle":
+                    continue
+                cycle, t, st = ev["cycle"], ev["t"], ev["status"]
+                got = [CommandSpec(c["agv_id"], c["plan_id"], c["stamp_s"],
+                                   tuple(WaypointSpec(w[0], w[1], w[2], int(w[3]))
+                                         for w in c["waypoints"]),
+                                   c["valid_for_s"], c["hold"], c["frame_id"])
+                       for c in ev["commands"]]
+                rec = ep.cmds.get(cycle)
+                if not st["agv_count"]:
+                    skipped.append(f"epoch {ep.index} cycle {cycle}: no plan: no AGV state")
+                    continue
+                ok, summary = check_commands(got, cells, cfg.planning)
+                note, diffs = "", []
+                if st["backend"] == "previous":
+                    note = "ready late, not published by the planner"
+                elif rec:
+                    diffs = compare_commands(rec, got)
+                else:
+                    note = "no recorded commands to compare with"
+                if not ok:
+                    note = (note + "; " if note else "") + f"validator: {summary}"
+                results.append(CycleResult(
+                    ep.index, cycle, t, not diffs, ok, float(st["solve_time_s"]),
+                    st["fallback"], ep.status[cycle].fallback if cycle in ep.status else "",
+                    diffs, compared=bool(rec) and st["backend"] != "previous", note=note))
+                if progress:
+                    progress(results[-1])
+        finally:
+            fleet.stop()
+    return ReplayResult(str(bag), pl.name, cfg.solver, cfg.seed, results,
+                        time.perf_counter() - t_wall, skipped)
+
+
+def _feed(tracker, tasks, states) -> None:
+    for _, task, _ in tasks:
+        tracker.set_task(task)
+    for _, a, r, _ in states:
+        tracker.update_state(r, a)
+
+
+def compare_commands(recorded, replayed) -> list[str]:
+    """Per AGV, where the recorded and the replayed commands decide differently."""
+    mine = {c.agv_id: _cmd_key(c) for c in replayed}
+    theirs = {c.agv_id: _cmd_key(c) for c in recorded}
+    return [f"{a}: recorded {theirs.get(a)} replayed {mine.get(a)}"
+            for a in sorted(set(mine) | set(theirs)) if mine.get(a) != theirs.get(a)]
+
+
 def format_result(r: ReplayResult, verbose: bool = False) -> str:
     lines = [f"replay {r.bag}: plant {r.plant}, solver {r.solver}, seed {r.seed}"]
     for c in r.cycles:
         lines.append(f"  epoch {c.epoch} cycle {c.cycle:3d} t={c.t_s:8.2f} s  "
-                     f"{'same' if c.same else 'DIFFERENT'}  validator "
+                     f"{('same' if c.same else 'DIFFERENT') if c.compared else '-'}  validator "
                      f"{'ok' if c.validation_ok else 'FAILED'}  solve {1e3 * c.solve_s:7.1f} ms"
                      + (f"  fallback: {c.fallback}" if c.fallback else "")
                      + (f"  recorded fallback: {c.recorded_fallback}"
                         if c.recorded_fallback else ""))
+        if c.note:
+            lines.append(f"      {c.note}")
         if verbose:
             lines += [f"      {d}" for d in c.differences]
     lines += [f"  skipped: {s}" for s in r.skipped]
     n = len(r.cycles)
     solve = [c.solve_s for c in r.cycles] or [math.nan]
-    lines.append(f"  {n} cycles: {r.same} same, {n - r.same} different; validator "
+    lines.append(f"  {n} cycles: {r.same} same, {r.different} different, "
+                 f"{n - r.same - r.different} not compared; validator "
                  f"{'ok on all' if r.all_valid else 'FAILED on some'}; solve max "
                  f"{1e3 * max(solve):.1f} ms; replay {r.wall_s:.2f} s wall")
     return "\n".join(lines)

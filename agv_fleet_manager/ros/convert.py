@@ -102,7 +102,10 @@ def task_spec_from_msg(m: Task) -> TaskSpec:
 
 def status_msg(*, stamp_s: float, cycle: int, backend: str, solve_time_s: float,
                objective: float, feasible: bool, fallback: str, working_rate: float,
-               agv_count: int, stale_agvs, message: str) -> PlannerStatus:
+               agv_count: int, stale_agvs, message: str, inputs=(),
+               cycle_instant_s: float = 0.0) -> PlannerStatus:
+    """``inputs``: (AGV, newest state stamp or None, task id) per AGV, see
+    :class:`~.planner_logic.SnapshotResult`."""
     m = PlannerStatus()
     m.header.stamp = s_to_time(stamp_s)
     m.header.frame_id = ""
@@ -116,4 +119,8 @@ def status_msg(*, stamp_s: float, cycle: int, backend: str, solve_time_s: float,
     m.agv_count = int(agv_count)
     m.stale_agvs = list(stale_agvs)
     m.message = message
+    m.cycle_instant_s = float(cycle_instant_s)
+    m.input_agvs = [a for a, _, _ in inputs]
+    m.input_state_stamps_s = [-1.0 if t is None else float(t) for _, t, _ in inputs]
+    m.input_task_ids = [k for _, _, k in inputs]
     return m

@@ -117,6 +117,7 @@ class AgvTrack:
     cell: CellId | None = None  # last good cell
     stamp_s: float = -math.inf  # stamp of the last good state
     bad: InputProblem | None = None  # the latest report was unusable
+    heard_s: float = -math.inf  # stamp of the newest report of any kind (replay input)
     task_problem: str = ""
     command: CommandSpec | None = None  # the last command sent to it
 
@@ -141,6 +142,9 @@ class SnapshotResult:
     stale: tuple[str, ...]  # planned as fixed obstacles (stale or bad data) or left out
     missing: tuple[str, ...]  # never reported: not in the snapshot at all
     notes: tuple[str, ...]  # why, per AGV
+    # (AGV, stamp of the newest state heard or None, task id or '') per expected AGV: what
+    # the snapshot was built from, published with the status so a bag replays exactly
+    inputs: tuple[tuple[str, float | None, str], ...] = ()
 
 
 class FleetTracker:
@@ -275,6 +279,8 @@ class FleetTracker:
             tr = self.tracks.get(key)
             if tr is None:
                 return problem or self._unknown(key)
+            if math.isfinite(r.stamp_s):
+                tr.heard_s = max(tr.heard_s, r.stamp_s)
             if problem is None:
                 problem = self._apply_pose(tr, r)
             if problem is not None and r.stamp_s >= tr.stamp_s - EPS_T:
@@ -400,8 +406,11 @@ class FleetTracker:
                         break
                     ahead.append(c)
                 agvs.append(AgvSnapshot(a, tuple(ahead), active=len(ahead) > 1))
+            inputs = tuple((a, tr.heard_s if math.isfinite(tr.heard_s) else None,
+                            tr.task.task_id if tr.task is not None else "")
+                           for a, tr in self.tracks.items())
         return SnapshotResult(FleetSnapshot(tuple(agvs), time_s=now_s, cycle=cycle),
-                              tuple(stale), tuple(missing), tuple(notes))
+                              tuple(stale), tuple(missing), tuple(notes), inputs)
 
     def note_commands(self, commands: Iterable[CommandSpec]) -> None:
         """Remember what each AGV was told (to predict where a lagging AGV is)."""

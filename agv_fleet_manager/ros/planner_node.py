@@ -270,7 +270,8 @@ class PlannerNode(Node):
         if not snap.snapshot.agvs:
             self._publish_status(t, cycle, "", 0.0, 0.0, True, "no plan: no AGV has reported "
                                  "a usable state", 0.0, 0, snap.stale,
-                                 self._message(0, problems, notes))
+                                 self._message(0, problems, notes), inputs=snap.inputs,
+                                 instant_s=t)
             return
         if snap.missing and cfg.require_all_agvs:
             out = self.cycle_runner.hold(
@@ -291,7 +292,8 @@ class PlannerNode(Node):
             self.get_logger().warning(f"cycle {cycle}: {why}")
             self._publish_status(self._now_s(), cycle, "previous", out.solve_wall_s,
                                  plan.objective, True, why, 0.0, len(plan.agv_ids), snap.stale,
-                                 self._message(0, problems, notes), problems=problems)
+                                 self._message(0, problems, notes), problems=problems,
+                                 inputs=snap.inputs, instant_s=t)
             return
         if out.fallback:
             self.get_logger().warning(f"cycle {cycle}: fallback: {out.fallback}")
@@ -308,7 +310,7 @@ class PlannerNode(Node):
             plan.objective, out.validation_ok, out.fallback,
             executed_working_rate(plan, snap.snapshot, cfg.planning.execute_steps),
             len(plan.agv_ids), snap.stale, self._message(active, problems, notes),
-            requested=out.requested, problems=problems)
+            requested=out.requested, problems=problems, inputs=snap.inputs, instant_s=t)
 
     def _message(self, active: int, problems: list[InputProblem], notes: list[str]) -> str:
         parts = [f"{active} active"]
@@ -320,12 +322,12 @@ class PlannerNode(Node):
 
     def _publish_status(self, stamp_s, cycle, backend, solve_s, objective, feasible, fallback,
                         working_rate, agv_count, stale, message, requested="",
-                        problems=()) -> None:
+                        problems=(), inputs=(), instant_s=0.0) -> None:
         self._status_pub.publish(convert.status_msg(
             stamp_s=stamp_s, cycle=cycle, backend=backend, solve_time_s=solve_s,
             objective=objective, feasible=feasible, fallback=fallback,
             working_rate=working_rate, agv_count=agv_count, stale_agvs=stale,
-            message=message))
+            message=message, inputs=inputs, cycle_instant_s=instant_s))
         d = DiagnosticStatus()
         d.name = f"{self.get_name()}: planning"
         d.hardware_id = "agv_fleet_manager"

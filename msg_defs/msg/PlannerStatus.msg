@@ -11,3 +11,10 @@ float64 working_rate          # fraction of AGVs doing useful work, 0..1
 uint32 agv_count              # AGVs in the plan
 string[] stale_agvs           # AGVs whose state was too old to plan with
 string message                # human-readable detail
+
+# What the plan was computed from, so that a recorded bag replays exactly: the cycle instant,
+# and per AGV of the planner's agv_ids what it had heard when the snapshot was built.
+float64 cycle_instant_s         # the instant the plan is for (its step 0), s; 0 in cycle 0
+string[] input_agvs
+float64[] input_state_stamps_s  # stamp of the newest state heard from it, s; -1: none yet
+string[] input_task_ids         # the task it was planned with; '' = none

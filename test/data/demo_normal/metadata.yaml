@@ -7,11 +7,11 @@ rosbag2_bagfile_information:
   files:
   - duration:
       nanoseconds: 33000000000
-    message_count: 968
+    message_count: 961
     path: demo_normal.mcap
     starting_time:
       nanoseconds_since_epoch: 0
-  message_count: 968
+  message_count: 961
   relative_file_paths:
   - demo_normal.mcap
   ros_distro: rosbags
@@ -27,7 +27,7 @@ rosbag2_bagfile_information:
       type: std_msgs/msg/String
       type_description_hash: 
         RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18
-  - message_count: 76
+  - message_count: 69
     topic_metadata:
       name: /clock
       offered_qos_profiles: []
@@ -50,7 +50,7 @@ rosbag2_bagfile_information:
       serialization_format: cdr
       type: agv_fleet_msgs/msg/PlannerStatus
       type_description_hash: 
-        RIHS01_e101ee25eee1364a62a125253720a41f91384a2bba367cb32f2b0909fdbc8cf0
+        RIHS01_91de1544f236e0b95f066f87550cd6c273599dc0c8266b93565eb9290f414570
   - message_count: 77
     topic_metadata:
       name: /agv/agv01/state
