@@ -173,6 +173,26 @@ def n_instances(size, a):
     return a.instances if size < 399 else a.big_instances if size < 2000 else a.huge_instances
 
 
+class Instances:
+    """The ``k`` seeded instances of one size, built again on each pass instead of kept
+    (``--stream``: 100 instances of 50 000 binaries would need ~12 GB). Same instances as
+    the list; only the build time (off the clock) is paid once per backend."""
+
+    def __init__(self, size: int, k: int):
+        self.size, self.k = size, k
+
+    def __len__(self):
+        return self.k
+
+    def __getitem__(self, j):
+        if not 0 <= j < self.k:
+            raise IndexError(j)
+        return crossing_instance(self.size, seed=10_000 * self.size + j)[0]
+
+    def __iter__(self):
+        return (self[j] for j in range(self.k))
+
+
 def measure(a, log=print):
     names = [n for n in a.backends.split(",") if n]
     factories = sampler_factories(a.max_qpu_size)
@@ -184,7 +204,8 @@ def measure(a, log=print):
     records = []
     for size in a.sizes:
         k = n_instances(size, a)
-        probs = [crossing_instance(size, seed=10_000 * size + j)[0] for j in range(k)]
+        probs = (Instances(size, k) if a.stream
+                 else [crossing_instance(size, seed=10_000 * size + j)[0] for j in range(k)])
         _highs(probs[0], True, 60)  # library load off the clock
         opts = []
         for p in probs:
@@ -308,6 +329,9 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=Path("out/results"))
     ap.add_argument("--name", default="tts", help="output file OUT/NAME.json (report.py "
                     "merges every tts*.json it finds)")
+    ap.add_argument("--stream", action="store_true",
+                    help="build each instance when it is used instead of keeping them all "
+                    "(memory of one instance; more build time, off the clock)")
     ap.add_argument("--quick", action="store_true", help=f"sizes {QUICK_SIZES}, 2 instances")
     a = ap.parse_args(argv)
     if a.quick:
