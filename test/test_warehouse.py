@@ -52,8 +52,9 @@ def test_lifelong_and_one_shot(name):
                     tasks=OneShot(goals))
     r = sim.run(600)
     assert r.collisions == 0 and r.near_misses == 0
-    # Parked AGVs are fixed obstacles and there are no detours yet (issue 7): some AGVs
-    # whose only path runs through a parked one cannot finish. Those that finish are done.
+    # Without detours (opt-in: Simulator(detours=DetourPolicy()), test_detours.py) parked AGVs
+    # are fixed obstacles: some AGVs whose only path runs through a parked one cannot finish.
+    # Those that finish are done.
     assert 0 < r.tasks_done <= len(starts)
     assert sum(a.done for a in sim.agvs) == r.tasks_done
 

@@ -138,7 +138,16 @@ class RecedingHorizonPlanner:
 
     @staticmethod
     def _choice_of(problem: RouteProblem, traj: np.ndarray) -> np.ndarray:
-        """Candidate index matching each trajectory (by cells advanced)."""
+        """Candidate index matching each trajectory (by cells advanced; with detours, the
+        candidate with exactly those cells, else holding)."""
+        if problem.has_detours:
+            out = problem.agv_ptr[:-1].copy()
+            for i in range(problem.num_agvs):
+                lo, hi = int(problem.agv_ptr[i]), int(problem.agv_ptr[i + 1])
+                same = np.flatnonzero((problem.positions[lo:hi] == traj[i]).all(axis=1))
+                if len(same):
+                    out[i] = lo + int(same[0])
+            return out
         adv = (traj[:, 1:] != traj[:, :-1]).sum(axis=1)
         return problem.agv_ptr[:-1] + np.minimum(adv, np.diff(problem.agv_ptr) - 1)
 

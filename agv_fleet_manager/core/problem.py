@@ -14,6 +14,10 @@ of M and exactly D apart, and neither can ever pass M without breaking the separ
 deadlock seen in simulation). A zone that already holds two AGVs in the snapshot is left out
 for that cycle, so holding stays feasible.
 
+With detours (issue 7, opt-in: :mod:`.detours`) an AGV also has the prefixes of alternative
+paths as candidates, weighted by the remaining distance they save; the ILP, QUBO, cliques and
+decomposition are unchanged, they only see more candidates per AGV.
+
 Conflicts come from an index of (t, cell) resources (each candidate claims the footprint ball
 of radius r around its cell at every step t ≥ 1), never from comparing all pairs of AGVs.
 """
@@ -65,6 +69,10 @@ class RouteProblem:
         agv_ids: AGVs in snapshot order.
         cand_agv: ``(A,)`` AGV index of each candidate.
         cand_advance: ``(A,)`` cells advanced by each candidate.
+        cand_path: ``(A,)`` which path of its AGV a candidate follows: 0 its path ahead, j its
+            detour j (issue 7; all 0 without detours).
+        has_detours: some AGV carries detours or gains (:meth:`_detour_candidates`); without
+            them the candidates and weights are exactly the paper's.
         agv_ptr: ``(n+1,)`` candidates of AGV i are ``agv_ptr[i]:agv_ptr[i+1]`` (μ = 0 first).
         positions: ``(A, K+1)`` cell of each candidate at each step.
         weights: ``(A,)`` progress weight w_iμ.
@@ -108,10 +116,55 @@ class RouteProblem:
         self.positions = paths[self.cand_agv[:, None], steps]
         self.priority = self._priority_factors()
         self.weights = self.cand_advance * self.priority[self.cand_agv]
+        self.cand_path = np.zeros(A, dtype=np.int64)
+        self.has_detours = any(a.has_alternatives for a in snapshot.agvs)
+        if self.has_detours:
+            self._detour_candidates(active)
         self._check_snapshot_separated()
         self._build_conflicts()
 
     # -- construction --------------------------------------------------------------------------
+
+    def _detour_candidates(self, active: np.ndarray) -> None:
+        """The general candidate set (issue 7): per AGV hold, then "advance k cells along path
+        j, then hold" for its path ahead (j = 0) and each detour (j >= 1), k = 1..K. Weights
+        are the paths' gains (k without them), averaged over the horizon's steps t = 1..K
+        (gain at min(t, k)), times the priority factor. Candidates whose
+        cells repeat an earlier one of the same AGV are dropped."""
+        K, N = self.horizon_steps, self.cells.num_cells
+        ptr, adv, pos, w, pj = [0], [], [], [], []
+        for i, a in enumerate(self.snapshot.agvs):
+            rows: list[tuple[int, int, tuple, float]] = [(0, 0, (a.cell,) * (K + 1), 0.0)]
+            if active[i]:
+                seen = {rows[0][2]}
+                for j, path in enumerate((a.path_ahead, *a.detours)):
+                    path = path[: K + 1]
+                    bad = [c for c in path if not 0 <= c < N]
+                    if bad:
+                        raise ValueError(f"AGV {a.agv_id!r}: cell {bad[0]} is not on the plant "
+                                         f"(cells 0..{N - 1})")
+                    gains = a.path_gains[j] if a.path_gains else range(len(path))
+                    for k in range(1, len(path)):
+                        cells_k = tuple(path[min(t, k)] for t in range(K + 1))
+                        if cells_k in seen:
+                            continue
+                        seen.add(cells_k)
+                        # Progress averaged over the steps of the horizon: of two ways to
+                        # the same gain, the one that gets there sooner weighs more.
+                        g = sum(float(gains[min(t, k)]) for t in range(1, K + 1)) / K
+                        rows.append((j, k, cells_k, g))
+            for j, k, cells_k, g in rows:
+                pj.append(j)
+                adv.append(k)
+                pos.append(cells_k)
+                w.append(g)
+            ptr.append(ptr[-1] + len(rows))
+        self.agv_ptr = np.asarray(ptr, dtype=np.int64)
+        self.cand_agv = np.repeat(np.arange(len(ptr) - 1), np.diff(self.agv_ptr))
+        self.cand_advance = np.asarray(adv, dtype=np.int64)
+        self.cand_path = np.asarray(pj, dtype=np.int64)
+        self.positions = np.asarray(pos, dtype=np.int64).reshape(len(adv), K + 1)
+        self.weights = np.asarray(w, dtype=float) * self.priority[self.cand_agv]
 
     def _priority_factors(self) -> np.ndarray:
         snap, cfg = self.snapshot, self.config
@@ -296,6 +349,8 @@ class RouteProblem:
         sub.agv_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         sub.cand_agv = np.repeat(np.arange(len(agvs)), counts)
         sub.cand_advance = self.cand_advance[glob]
+        sub.cand_path = self.cand_path[glob]
+        sub.has_detours = self.has_detours
         sub.positions = self.positions[glob]
         sub.priority = self.priority[agvs]
         sub.weights = self.weights[glob]
@@ -330,8 +385,9 @@ class RouteProblem:
         )
 
     def var(self, a: int) -> tuple[int, int]:
-        """QUBO variable label of candidate ``a``: (AGV index, μ)."""
-        return (int(self.cand_agv[a]), int(self.cand_advance[a]))
+        """QUBO variable label of candidate ``a``: (AGV index, μ), μ its index among the AGV's
+        candidates (= cells advanced when there are no detours)."""
+        return (int(self.cand_agv[a]), int(a - self.agv_ptr[self.cand_agv[a]]))
 
     @cached_property
     def penalties(self) -> tuple[np.ndarray, np.ndarray]:
@@ -540,6 +596,8 @@ def greedy_repair(problem: RouteProblem, choice: np.ndarray, agvs, hint: np.ndar
     for i in order:
         lo, hi = int(problem.agv_ptr[i]), int(problem.agv_ptr[i + 1])
         prefs = list(range(hi - 1, lo - 1, -1))
+        if problem.has_detours:  # candidates are not in order of weight: best first
+            prefs.sort(key=lambda a: -problem.weights[a])
         if hint is not None:
             picked = [a for a in range(lo, hi) if hint[a]]
             if len(picked) == 1:

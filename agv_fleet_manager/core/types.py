@@ -88,12 +88,26 @@ class AgvSnapshot:
         active: False for an AGV without a task or with stale data: it only holds, and others
             plan around it as a fixed obstacle.
         priority: multiplies the AGV's progress weight.
+        detours: optional alternative paths (issue 7, off unless given), each starting at
+            ``path_ahead[0]``: their prefixes become extra candidates ("advance k cells along
+            detour j, then hold"). Only the first K+1 cells are used.
+        path_gains: optional progress per path: ``path_gains[0]`` for ``path_ahead``,
+            ``path_gains[j]`` for ``detours[j-1]``; ``path_gains[j][k]`` is the gain of
+            advancing k cells along that path (cells of remaining distance to the goal saved;
+            may be negative for a step away). Without it advancing k cells gains k.
     """
 
     agv_id: AgvId
     path_ahead: tuple[CellId, ...]
     active: bool = True
     priority: float = 1.0
+    detours: tuple[tuple[CellId, ...], ...] = ()
+    path_gains: tuple[tuple[float, ...], ...] = ()
+
+    @property
+    def has_alternatives(self) -> bool:
+        """True when the AGV carries detours or explicit gains (the general candidate set)."""
+        return bool(self.detours) or bool(self.path_gains)
 
     @property
     def cell(self) -> CellId:
@@ -116,6 +130,30 @@ class FleetSnapshot:
         for a in self.agvs:
             if len(a.path_ahead) == 0:
                 raise ValueError(f"AGV {a.agv_id!r} has an empty path_ahead")
+            if a.detours or a.path_gains:
+                _check_alternatives(a)
+
+
+def _check_alternatives(a: AgvSnapshot) -> None:
+    for j, d in enumerate(a.detours):
+        if len(d) == 0 or d[0] != a.path_ahead[0]:
+            raise ValueError(
+                f"AGV {a.agv_id!r}: detour {j} must start at its cell {a.path_ahead[0]}, "
+                f"got {tuple(d[:3])}"
+            )
+    if a.path_gains:
+        paths = (a.path_ahead, *a.detours)
+        if len(a.path_gains) != len(paths):
+            raise ValueError(
+                f"AGV {a.agv_id!r}: path_gains needs one entry per path (path_ahead and "
+                f"{len(a.detours)} detours = {len(paths)}), got {len(a.path_gains)}"
+            )
+        for j, (p, g) in enumerate(zip(paths, a.path_gains)):
+            if len(g) < len(p):
+                raise ValueError(
+                    f"AGV {a.agv_id!r}: path_gains[{j}] has {len(g)} values for a path of "
+                    f"{len(p)} cells; give one per cell (gain 0 at the start)"
+                )
 
 
 @dataclass(frozen=True)

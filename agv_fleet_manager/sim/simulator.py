@@ -18,6 +18,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..core.cells import CellGraph
+from ..core.detours import DetourPlanner, DetourPolicy, refuge_path, standoffs, waits_for
 from ..core.plant import Plant
 from ..core.routes import RouteDatabase
 from ..core.types import AgvSnapshot, FleetSnapshot, PlanningConfig
@@ -39,6 +40,16 @@ class AgvRun:
     done: bool = False
     still_steps: int = 0
     stalled: bool = False
+    aside: bool = False  # moved off its goal to let another pass; on its way back (detours)
+    yield_to: int | None = None  # giving way (standoff rule): index of the AGV it yields to
+    yield_goal: int = -1  # the goal cell it resumes afterwards
+    yield_steps: int = 0
+    pen: tuple | None = None  # remembered penalised tree (goal, dist, next) and steps left
+    pen_left: int = 0
+    age_steps: int = 0  # steps since it last came to rest at a goal (standoff rule "age")
+    best_togo: float = math.inf  # least distance to its goal so far, and steps since then
+    no_progress_steps: int = 0
+    progress_goal: int = -1
 
     @property
     def cell(self) -> int:
@@ -156,9 +167,11 @@ class Simulator:
     def __init__(self, plant: Plant, cells: CellGraph, config: PlanningConfig, controller,
                  deadlock_timeout_s: float = 60.0, substeps: int = 4,
                  starts: dict[str, str] | None = None, tasks: TaskSource | None = None,
-                 routes: RouteDatabase | None = None):
+                 routes: RouteDatabase | None = None, detours: DetourPolicy | None = None):
         """``starts`` (AGV id → start node) with ``tasks`` runs task routes instead of the
-        plant's loop fleet."""
+        plant's loop fleet. ``detours`` (task routes only; off by default) offers the planner
+        alternative paths, move-aside candidates for parked AGVs and waiting priorities
+        (:mod:`..core.detours`); an AGV whose plan follows a detour takes it as its route."""
         if abs(cells.cell_length_m - config.cell_length_m) > 1e-9:
             raise ValueError(
                 f"cells are {cells.cell_length_m} m but speed x dt is {config.cell_length_m} m"
@@ -174,6 +187,11 @@ class Simulator:
         self.tasks = tasks
         self.tasks_done = 0
         self.arrivals: dict[str, float] = {}
+        self.last_arrival: dict[str, float] = {}  # latest time each AGV came to rest at its goal
+        self.detours = detours
+        self.detour_planner = DetourPlanner(cells) if detours is not None else None
+        self._offered: list = []
+        self._step = 0
         self.agvs: list[AgvRun] = []
         self._cell_node = {c: n for n, c in cells.node_cell.items()}
         if starts is not None:
@@ -200,6 +218,7 @@ class Simulator:
             a.done = True
             a.route, a.index = (a.cell,), 0
             self.arrivals.setdefault(a.agv_id, time_s)
+            self.last_arrival[a.agv_id] = time_s
             return
         path = self.routes.shortest(node, goal)
         a.route, a.index = path, 0
@@ -208,6 +227,8 @@ class Simulator:
             self._next_task(a, time_s)
 
     def snapshot(self, cycle: int, time_s: float) -> FleetSnapshot:
+        if self.detours is not None:
+            return self._detour_snapshot(cycle, time_s)
         return FleetSnapshot(
             tuple(AgvSnapshot(a.agv_id, a.path_ahead(self.lookahead), active=not a.done)
                   for a in self.agvs),
@@ -215,8 +236,173 @@ class Simulator:
             cycle=cycle,
         )
 
-    def run(self, duration_s: float, progress: Callable[[float], None] | None = None
-            ) -> SimResult:
+    def _detour_snapshot(self, cycle: int, time_s: float) -> FleetSnapshot:
+        """Snapshot with detours, move-aside paths and waiting priorities (issue 7)."""
+        pol, dp = self.detours, self.detour_planner
+        K = self.config.horizon_steps
+        occ = np.zeros(self.cells.num_cells, dtype=bool)
+        occ[[a.cell for a in self.agvs]] = True
+        # Cells of AGVs that stand still (parked, waiting): what a re-route goes around.
+        still = np.zeros(self.cells.num_cells, dtype=bool)
+        still[[a.cell for a in self.agvs if a.done or a.still_steps > 0]] = True
+        self._resolve_standoffs(occ)
+        out, self._offered = [], []
+        for i, a in enumerate(self.agvs):
+            c = a.cell
+            if a.yield_to is not None and a.index == len(a.route) - 1:
+                out.append(AgvSnapshot(a.agv_id, (c,)))  # waits in its refuge
+                self._offered.append(())
+                continue
+            if a.loop:
+                out.append(AgvSnapshot(a.agv_id, a.path_ahead(self.lookahead)))
+                self._offered.append(())
+                continue
+            if a.done:
+                paths = dp.aside(c) if pol.move_aside else []
+                out.append(AgvSnapshot(a.agv_id, (c,), active=bool(paths),
+                                       priority=pol.parked_priority, detours=tuple(paths),
+                                       path_gains=((0.0,), *([(0.0, -1.0, 0.0)] * len(paths)))))
+                self._offered.append(paths)
+                continue
+            goal = a.route[-1]
+            ahead = a.path_ahead(self.lookahead)
+            togo = dp.distance(c, goal)
+            if togo < a.best_togo or goal != a.progress_goal:
+                a.best_togo, a.no_progress_steps, a.progress_goal = togo, 0, goal
+            else:
+                a.no_progress_steps += self.config.execute_steps
+            pen = None
+            if self._waiting(a):
+                blocked = still.copy()
+                blocked[c] = False
+                pen = dp.penalised_tree(goal, blocked, pol.penalty_cells)
+                a.pen, a.pen_left = (goal, pen), pol.memory_steps
+            elif a.pen is not None and a.pen[0] == goal and a.pen_left > 0:
+                pen = a.pen[1]  # keep going round what blocked it (no flip-flop)
+                a.pen_left -= self.config.execute_steps
+            else:
+                a.pen = None
+            # Giving way: committed to the way to its refuge (no detours).
+            full = [] if a.yield_to is not None else dp.alternatives(
+                c, goal, ahead[1] if len(ahead) > 1 else None, pol, pen, depth=K)
+            dets = tuple(p[: K + 1] for p in full)
+            rank = self._rank(i)
+            a.age_steps += self.config.execute_steps
+            waited = a.age_steps if pol.priority_by == "age" else a.still_steps
+            prio = (pol.parked_priority if a.aside and pol.returning_parked_priority
+                    else pol.priority(waited, rank))
+            # A waiting AGV measures progress in the penalised distance: going round what
+            # stands in its way is progress.
+            dist = pen[0] if pen is not None else None
+            out.append(AgvSnapshot(a.agv_id, ahead, priority=prio, detours=dets,
+                                   path_gains=(dp.gains(ahead, goal, dist),
+                                               *(dp.gains(p, goal, dist) for p in dets))))
+            self._offered.append(full)
+        return FleetSnapshot(tuple(out), time_s=time_s, cycle=cycle)
+
+    def _waiting(self, a: AgvRun) -> bool:
+        """Stands still for ``stuck_steps``, or (``livelock_steps``) gets no nearer its goal."""
+        pol = self.detours
+        return a.still_steps >= pol.stuck_steps or (
+            pol.livelock_steps > 0 and a.no_progress_steps >= pol.livelock_steps)
+
+    def _rank(self, i: int) -> float:
+        """Tie-break of AGV i in [0, 1): fixed, or changing every ``rerank_steps`` steps."""
+        k = self._step // self.detours.rerank_steps if self.detours.rerank_steps else 0
+        return (i * 0.6180339887498949 + k * 0.7548776662466927) % 1.0
+
+    def _resolve_standoffs(self, occ: np.ndarray) -> None:
+        """The standoff rule: find cycles of waiting AGVs (a head-on pair is one) and parked
+        AGVs in someone's way; the one that gives way drives to the nearest cell off the
+        other's route (its refuge), waits there until the other's way no longer crosses its
+        own, then resumes its goal."""
+        pol, dp = self.detours, self.detour_planner
+        look = self.lookahead
+        agvs = self.agvs
+        n = len(agvs)
+        if n == 0:
+            return
+        # Release those that waited long enough in their refuge.
+        for a in agvs:
+            if a.yield_to is None:
+                continue
+            a.yield_steps += self.config.execute_steps
+            timeout = a.yield_steps > 4 * look  # never give way for ever
+            if a.index < len(a.route) - 1 and not timeout:
+                continue
+            w = agvs[a.yield_to]
+            mine = set(dp.shortest(a.cell, a.yield_goal, limit=look))
+            theirs = set(w.path_ahead(look)) if not w.done else set()
+            if not (mine & theirs) or timeout:
+                a.route, a.index = dp.shortest(a.cell, a.yield_goal), 0
+                a.yield_to, a.yield_steps = None, 0
+        cur = np.array([a.cell for a in agvs])
+        holding = np.array([a.done or (a.yield_to is not None and a.index == len(a.route) - 1)
+                            for a in agvs])
+        waiting = np.array([not a.loop and not h and self._waiting(a)
+                            for a, h in zip(agvs, holding)])
+        if not waiting.any():
+            return
+        paths = [a.path_ahead(look) for a in agvs]
+        blocker = waits_for(cur, paths, waiting)
+        prio = np.array([pol.priority(a.age_steps if pol.priority_by == "age" else a.still_steps,
+                                      self._rank(i)) for i, a in enumerate(agvs)])
+        R = self.config.min_separation_cells - 1
+        bptr, bidx = self.cells.balls(R)
+        pairs = standoffs(blocker, prio, holding, pol.yield_parked)
+        tried = set()
+        while pairs:
+            y, w = pairs.pop(0)
+            tried.add(y)
+            ay, aw = agvs[y], agvs[w]
+            if ay.yield_to == w or ay.loop:
+                continue
+            route = np.asarray(aw.route[aw.index:], dtype=np.int64)
+            avoid = occ.copy()
+            avoid[np.concatenate([bidx[bptr[c]:bptr[c + 1]] for c in route])] = True
+            impassable = occ.copy()
+            impassable[ay.cell] = False
+            impassable[cur[holding]] = False  # parked AGVs can be pushed on
+            home, w_goal = (ay.yield_goal if ay.yield_to is not None else ay.route[-1],
+                            aw.route[-1])
+            avoid |= ~np.isfinite(dp.tree(home)[0])  # no refuge it cannot get home from
+
+            def ok(v, home=home, w_goal=w_goal):  # the way home avoids the other's goal
+                return w_goal not in dp.shortest(v, home)
+
+            path = refuge_path(dp, ay.cell, avoid, impassable, ok=ok, max_checks=2000)
+            if path is None:
+                # A parked AGV boxed in by two that wait for it from both sides: a standoff
+                # of those two; the lower one gives way to the higher.
+                waiters = sorted((int(k) for k in np.flatnonzero(blocker == y)),
+                                 key=lambda k: (prio[k], k))
+                if holding[y] and len(waiters) >= 2 and waiters[0] not in tried:
+                    pairs.append((waiters[0], waiters[-1]))
+                continue
+            if ay.yield_to is None:
+                ay.yield_goal = ay.route[-1]
+            if ay.done:
+                ay.done, ay.aside = False, True
+            ay.route, ay.index = path, 0
+            ay.yield_to, ay.yield_steps = w, 0
+
+    def _adopt_detours(self, traj: np.ndarray) -> None:
+        """An AGV whose planned cells leave its route follows the offered detour they match."""
+        for i, a in enumerate(self.agvs):
+            row = traj[i]
+            moves = [int(row[0])] + [int(c) for p, c in zip(row, row[1:]) if c != p]
+            if len(moves) == 1 or list(a.path_ahead(len(moves))) == moves:
+                continue
+            for p in self._offered[i]:
+                if list(p[: len(moves)]) == moves:
+                    a.route, a.index = tuple(p), 0
+                    if a.done:
+                        a.done, a.aside = False, True
+                    break
+
+    def run(self, duration_s: float, progress: Callable[[float], None] | None = None,
+            until: Callable[[], bool] | None = None) -> SimResult:
+        """Simulate ``duration_s`` (or until ``until()`` is true after a cycle)."""
         cfg = self.config
         dt, E = cfg.dt_s, cfg.execute_steps
         n = len(self.agvs)
@@ -238,6 +424,7 @@ class Simulator:
         busy_steps = 0
         busy_agv = np.zeros(n)  # steps each AGV had a task
         while step < steps_total:
+            self._step = step
             snap = self.snapshot(cycle, step * dt)
             plan = self.controller.plan(snap)
             latencies.append(plan.timing_s.get("total", 0.0))
@@ -246,6 +433,8 @@ class Simulator:
             if plan.validation is not None and not plan.validation.ok:
                 rejections += 1
             traj = plan.trajectories
+            if self.detours is not None:
+                self._adopt_detours(traj)
             for s in range(1, E + 1):
                 if step >= steps_total:
                     break
@@ -276,7 +465,19 @@ class Simulator:
                 busy_steps += int(busy.sum())
                 busy_agv += busy
                 for a in self.agvs:
-                    if not a.loop and not a.done and a.index == len(a.route) - 1:
+                    if not a.loop and not a.done and (
+                        a.index == len(a.route) - 1
+                        # a detour may pass through its goal: there is there
+                        or (self.detours is not None and a.route[a.index] == a.route[-1])
+                    ):
+                        if a.yield_to is not None:  # in its refuge: waits (standoff rule)
+                            continue
+                        a.age_steps = 0
+                        if a.aside:  # back at its goal after letting another pass
+                            a.done, a.aside = True, False
+                            a.route, a.index = (a.cell,), 0
+                            self.last_arrival[a.agv_id] = (step + 1) * dt
+                            continue
                         self.tasks_done += 1
                         self._next_task(a, (step + 1) * dt)
                 # Continuous distance between prev and new positions.
@@ -288,6 +489,8 @@ class Simulator:
             cycle += 1
             if progress is not None:
                 progress(min(step * dt, duration_s))
+            if until is not None and until():
+                break
         wall = time.perf_counter() - wall0
         lat = np.asarray(latencies) * 1000.0
         waiting_rate = float(waiting_steps.sum() / max(busy_steps, 1))
