@@ -16,6 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks import scale as scale_mod  # noqa: E402
 from benchmarks import tts as tts_mod  # noqa: E402
 from benchmarks import working_rates as wr_mod  # noqa: E402
 from benchmarks.common import load_tts  # noqa: E402
@@ -49,6 +50,56 @@ def _gave_out(records) -> dict:
         if note.startswith("not run") and r["backend"] not in out:
             out[r["backend"]] = note.split("(", 1)[1].rstrip(")")
     return out
+
+
+def _scale(results: Path) -> list[str]:
+    """Section "Scale (issue 7)" from scale.json (benchmarks/scale.py); empty without it."""
+    f = results / "scale.json"
+    if not f.exists():
+        return []
+    s = json.loads(f.read_text())
+    c = s["config"]
+    L = ["## Scale (issue 7)", "",
+         "Generated warehouses (one-way aisles between 8x3-node shelf blocks, about 12 aisle "
+         "nodes per AGV), AGVs started 2 m apart, lifelong: a new random pick location on every "
+         "arrival. Each run plans every T = "
+         f"{c['period_s']:g} s for the number of cycles in the table (cycles x T of plant "
+         "time; the simulator counts a deadlock when an AGV with a task has not moved for "
+         "60 s), solver time limit "
+         f"{c['time_limit_s']:g} s, seed {c['seed']}. Latency is the planner's whole cycle "
+         "(build the problem, solve, validate the plan); p99 over that many cycles is close "
+         "to the maximum. `highs+split` is exact: singleton components take their best "
+         "candidate, small components are solved by the frontier DP "
+         "(`solvers/frontier.py`), the rest by HiGHS, so every cycle is the monolithic "
+         "optimum ('optimal' counts the cycles proven so). Peak RSS is the benchmark "
+         "process's, which only grows (sizes run in ascending order; the route database "
+         "keeps one shortest-path tree per destination). "
+         f"Wall time {s['wall_s']:.0f} s.", "",
+         scale_mod.table(s), ""]
+    goals = scale_mod.targets(s)
+    if s.get("exact"):
+        L += ["### Exact optimum of ~100 000 binaries", "",
+              "`crossings`: pairs of AGVs approaching a shared intersection of a ring-grid "
+              "plant (the solver study's instances, `benchmarks/common.crossing_instance`); "
+              "`warehouse`: one busy snapshot (AGVs 2 m apart, each on its shortest path to "
+              "one of 64 pick locations). `highs+split` runs with the per-cycle time limit; "
+              "the DP-off and monolithic HiGHS runs are the comparison and the independent "
+              "check of the optimum (same objective: "
+              + ", ".join(f"{e['instance']} {'yes' if e['matches_monolithic'] else 'NO'}"
+                          for e in s["exact"])
+              + "; plans through the validator: "
+              + ", ".join(f"{e['instance']} {'ok' if e.get('validator_ok') else 'REJECTED'}"
+                          for e in s["exact"]) + ").", "",
+              scale_mod.exact_table(s), ""]
+    if goals:
+        L += ["Issue 7's targets (benchmarks on 2 cores):", "", *goals, ""]
+    L += _machine(s["machine"])
+    for r in s["runs"]:
+        load = ", ".join(f"{x:.1f}" for x in r["load_average_at_start"])
+        L.append(f"- command: `.venv/bin/python {r['command']}` ({r['wall_s']:.0f} s; load "
+                 f"average 1/5/15 min when it started: {load})")
+    L.append("")
+    return L
 
 
 def build(results: Path, figures: Path, md: Path) -> str:
@@ -115,6 +166,7 @@ def build(results: Path, figures: Path, md: Path) -> str:
         f = figures / "tts.png"
         if f.exists():
             L += [f"![TTS and P0 against binaries]({_rel(f, md)})", ""]
+    L += _scale(results)
     gifs = sorted(figures.glob("anim_*.gif"))
     if gifs:
         L += ["## Animations (the paper's supplementary movies)", "",

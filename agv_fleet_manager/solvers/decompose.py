@@ -2,9 +2,13 @@
 
 AGVs that cannot interact within the horizon are in different components of the conflict
 graph. Energy and objective add over components and no constraint crosses them, so for an
-exact backend the merged plan is as good as the monolithic optimum. Components are grouped
-into batches of similar total size and solved across worker processes when the problem is
-big enough to pay for it.
+exact backend the merged plan is as good as the monolithic optimum.
+
+With an exact inner backend (HiGHS, CP-SAT, Gurobi, ExactSolver), small components are solved
+first by an exact frontier dynamic programme in numpy, all at once (:mod:`.frontier`): one
+ILP model per component is mostly overhead at that size. The components it gives up on (too
+many states) and those above ``dp_max_agvs`` go to the inner backend, grouped into batches of
+similar total size and solved across worker processes when they are big enough to pay for it.
 """
 
 from __future__ import annotations
@@ -15,7 +19,11 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from .base import Backend, SolveResult, check_seed, check_time_limit, empty_result
+from .base import Backend, SolveResult, check_int, check_seed, check_time_limit, empty_result
+from .frontier import solve_components
+
+#: inner backends that prove optimality: for them the frontier DP gives the same optimum
+EXACT_INNER = frozenset({"highs", "cpsat", "gurobi", "exact"})
 
 
 def _solve_batch(args):
@@ -33,7 +41,8 @@ def _solve_batch(args):
 
 
 class DecomposingBackend(Backend):
-    """Wraps a registered backend: components solved separately, in parallel when large.
+    """Wraps a registered backend: components solved separately, in parallel when large;
+    with an exact inner backend, small components by the frontier DP first.
 
     Args:
         inner: registry name of the backend that solves each component.
@@ -42,13 +51,25 @@ class DecomposingBackend(Backend):
         inner_options: options for the inner backend.
         one_call_per_component: one solver call per component instead of a few batches
             (slower; for checking that batching changes nothing).
+        dp_max_states: states per component at which the frontier DP gives a component up
+            to the inner backend; 0 turns the DP off. Default: 2048 for an exact inner
+            backend (:data:`EXACT_INNER`), 0 otherwise (a sampler is then measured as such).
+        dp_max_agvs: larger components skip the DP.
     """
 
     def __init__(self, inner: str = "highs", workers: int | None = None,
                  parallel_min_variables: int = 20000, inner_options: dict | None = None,
-                 one_call_per_component: bool = False):
+                 one_call_per_component: bool = False, dp_max_states: int | None = None,
+                 dp_max_agvs: int = 128):
         super().__init__()
         from .registry import get_backend
+
+        if dp_max_states is None:
+            dp_max_states = 2048 if inner in EXACT_INNER else 0
+        check_int(f"{inner}+split", "dp_max_states", dp_max_states, minimum=0)
+        check_int(f"{inner}+split", "dp_max_agvs", dp_max_agvs, minimum=2)
+        self.dp_max_states = int(dp_max_states)
+        self.dp_max_agvs = int(dp_max_agvs)
 
         self.inner_name = inner
         self.inner_options = dict(inner_options or {})
@@ -80,24 +101,39 @@ class DecomposingBackend(Backend):
             return empty_result(self.name)
         t0 = time.perf_counter()
         choice = np.empty(problem.num_agvs, dtype=np.int64)
-        # An AGV that conflicts with nobody takes its best candidate: exact, no solver call.
-        all_comps = problem.component_agvs()
-        single = [c for c in all_comps if len(c) == 1]
-        for c in single:
-            i = int(c[0])
-            lo, hi = problem.agv_ptr[i], problem.agv_ptr[i + 1]
-            choice[i] = lo + int(np.argmax(problem.weights[lo:hi]))
-        comps = [c for c in all_comps if len(c) > 1]
+        ptr = problem.agv_ptr
+        # An AGV that conflicts with nobody takes its best candidate (the first maximum, as
+        # np.argmax): exact, no solver call.
+        labels = problem.components
+        csize = np.bincount(labels)
+        lone = np.flatnonzero(csize[labels] == 1)
+        if len(lone):
+            best = np.maximum.reduceat(problem.weights, ptr[:-1])
+            top = np.flatnonzero(problem.weights == best[problem.cand_agv])
+            agv_top, first = np.unique(problem.cand_agv[top], return_index=True)
+            choice[agv_top] = top[first]
+        all_comps = len(csize)
+        comps = [c for c in problem.component_agvs() if len(c) > 1] if len(lone) < len(
+            labels) else []
+        n_dp = 0
+        if comps and self.dp_max_states:
+            dp_choice, rest = solve_components(problem, comps, self.dp_max_states,
+                                               self.dp_max_agvs)
+            solved = dp_choice >= 0
+            choice[solved] = dp_choice[solved]
+            n_dp = len(comps) - len(rest)
+            comps = [comps[k] for k in rest]
         if not comps:
             t = time.perf_counter() - t0
             return SolveResult(self.name, choice, problem.objective(choice),
                                -problem.objective(choice), problem.is_feasible(choice), True,
-                               "free", {"solve": t, "postprocess": 0.0, "total": t},
-                               info={"components": len(all_comps), "solved": 0,
-                                     "largest_component_variables": 0, "parallel": False})
-        sizes = np.array([int(problem.agv_ptr[c + 1].sum() - problem.agv_ptr[c].sum())
-                          for c in comps])
-        parallel = self.workers > 1 and problem.num_variables >= self.parallel_min_variables
+                               f"dp:{n_dp}" if n_dp else "free",
+                               {"solve": t, "postprocess": 0.0, "total": t},
+                               info={"components": all_comps, "solved": n_dp, "dp": n_dp,
+                                     "solver_calls": 0, "largest_component_variables": 0,
+                                     "parallel": False})
+        sizes = np.array([int(ptr[c + 1].sum() - ptr[c].sum()) for c in comps])
+        parallel = self.workers > 1 and int(sizes.sum()) >= self.parallel_min_variables
         # Components are grouped into batches (one solver call each: a union of components
         # is still exact) of similar size, longest first into the lightest batch.
         n_batches = (self.workers * 2 if parallel else 1) if not self.one_call_per_component \
@@ -129,6 +165,8 @@ class DecomposingBackend(Backend):
             optimal = optimal and bool(opt)
             feasible = feasible and bool(feas)
             statuses[status] = statuses.get(status, 0) + 1
+        if n_dp:
+            statuses["dp"] = n_dp
         t = time.perf_counter() - t0
         return SolveResult(
             backend=self.name,
@@ -139,7 +177,7 @@ class DecomposingBackend(Backend):
             optimal=optimal,
             status=",".join(f"{k}:{v}" for k, v in sorted(statuses.items())),
             timing_s={"solve": t, "postprocess": 0.0, "total": t},
-            info={"components": len(all_comps), "solved": len(comps),
+            info={"components": all_comps, "solved": len(comps) + n_dp, "dp": n_dp,
                   "solver_calls": len(subs),
                   "largest_component_variables": int(sizes.max()), "parallel": parallel},
         )
