@@ -27,12 +27,15 @@ import sys
 import time
 from pathlib import Path
 
-from agv_fleet_manager.control.factory import make_controller
-from agv_fleet_manager.core import CellGraph, PlanningConfig
-from agv_fleet_manager.core.detours import DetourPolicy
-from agv_fleet_manager.core.plant import PlantParams, load_movingai_map
-from agv_fleet_manager.sim.scenarios import load_scen
-from agv_fleet_manager.sim.simulator import OneShot, Simulator
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from agv_fleet_manager.control.factory import make_controller  # noqa: E402
+from agv_fleet_manager.core import CellGraph, PlanningConfig  # noqa: E402
+from agv_fleet_manager.core.detours import DetourPolicy  # noqa: E402
+from agv_fleet_manager.core.plant import PlantParams, load_movingai_map  # noqa: E402
+from agv_fleet_manager.sim.scenarios import load_scen  # noqa: E402
+from agv_fleet_manager.sim.simulator import OneShot, Simulator  # noqa: E402
+from benchmarks.common import machine  # noqa: E402
 
 
 def movingai_config(horizon_steps: int, period_steps: int) -> PlanningConfig:
@@ -132,6 +135,9 @@ def main(argv=None):
     r = run(a.map, a.scen, a.agents, a.backend, a.detours == "on", a.max_time, a.horizon,
             a.period, a.deadlock_s, a.seed, a.time_limit, policy=policy, progress=a.progress)
     r["policy"] = dataclasses.asdict(policy) if a.detours == "on" else None
+    r["seed"] = a.seed
+    r["command"] = " ".join(["benchmarks/movingai.py", *(argv or sys.argv[1:])])
+    r["machine"] = machine()
     print(f"{r['map']} {r['agents']} agents, backend {r['backend']}, detours {a.detours}: "
           f"success {r['success']}/{r['agents']}, sum of costs {r['sum_of_costs']}, "
           f"makespan {r['makespan']}, collisions {r['collisions']}, near misses "

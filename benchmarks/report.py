@@ -52,6 +52,34 @@ def _gave_out(records) -> dict:
     return out
 
 
+def _movingai(results: Path) -> list[str]:
+    """Section "One-shot MovingAI runs" from movingai_*.json (benchmarks/movingai.py)."""
+    runs = [(f.stem, json.loads(f.read_text())) for f in sorted(results.glob("movingai_*.json"))]
+    if not runs:
+        return []
+    L = ["## One-shot MovingAI runs (issue 7)", "",
+         "Each AGV from its `.scen` start to its goal, then parked there (it may still move "
+         "aside for others). One grid cell per step, at most one AGV per cell, no swaps. "
+         "Sum of costs and makespan in steps (an AGV's cost is the last time it came to rest "
+         "at its goal), given only when every agent arrived. 'stalls' counts episodes of an "
+         "AGV with a task not moving for 60 s; 'unresolved' those still stalled at the end. "
+         "The map files are not in the repository (MovingAI benchmark data; pass their paths).",
+         "", "| run | map | agents | backend | detours | seed | reached | sum of costs | "
+         "makespan | collisions | stalls | unresolved | p50 / p99 ms | wall s |",
+         "|---|---|--:|---|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|"]
+    for name, r in runs:
+        lat = r.get("latency_ms", {})
+        L.append(f"| {name} | {r['map']} | {r['agents']} | `{r['backend']}` | "
+                 f"{'on' if r['detours'] else 'off'} | {r.get('seed', '')} | "
+                 f"{r['success']}/{r['agents']} | {r['sum_of_costs'] or '-'} | "
+                 f"{r['makespan'] or '-'} | {r['collisions']} | {r['stall_episodes']} | "
+                 f"{r['unresolved_deadlocks']} | {lat.get('p50', 0):.1f} / "
+                 f"{lat.get('p99', 0):.1f} | {r['wall_s']:.0f} |")
+    cmds = [r["command"] for _, r in runs if r.get("command")]
+    L += [""] + [f"- command: `.venv/bin/python {c}`" for c in cmds] + [""]
+    return L
+
+
 def _scale(results: Path) -> list[str]:
     """Section "Scale (issue 7)" from scale.json (benchmarks/scale.py); empty without it."""
     f = results / "scale.json"
@@ -167,6 +195,7 @@ def build(results: Path, figures: Path, md: Path) -> str:
         if f.exists():
             L += [f"![TTS and P0 against binaries]({_rel(f, md)})", ""]
     L += _scale(results)
+    L += _movingai(results)
     gifs = sorted(figures.glob("anim_*.gif"))
     if gifs:
         L += ["## Animations (the paper's supplementary movies)", "",
