@@ -9,7 +9,6 @@ goes silent); ``restart_planner_at_s`` kills the planner there and starts a new 
 from __future__ import annotations
 
 import json
-import tempfile
 import time
 from pathlib import Path
 
@@ -54,13 +53,7 @@ def record_demo(bag: str | Path, *, plant: str = "paper", solver: str = "sa",
         kill_agv = kill_agv or agv_ids[-1]
         if kill_agv not in agv_ids:
             raise ValueError(f"kill_agv {kill_agv!r} is not in the fleet {agv_ids}")
-    domain_id = demo.default_domain_id() if domain_id is None else domain_id
-    env = ros_env.ros_environment(domain_id)
-    why = ros_env.ros_import_problem(env)
-    if why:
-        raise RuntimeError(why)
-    logs = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="agv_fleet_record_"))
-    logs.mkdir(parents=True, exist_ok=True)
+    env, logs = demo.prepare_run(domain_id, log_dir, "agv_fleet_record_")
     fleet = demo.Fleet(log_dir=logs)
     sim = demo.ros_params(use_sim_time=True, plant_file=str(plant_path))
     meta = _planner_meta(solver, seed)

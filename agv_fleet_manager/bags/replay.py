@@ -263,21 +263,28 @@ class InputFeed:
         return tasks, states
 
 
+def _recorded_planner(bag, plant):
+    """(bag inputs, planner parameters, planner config, cells) as recorded in ``bag``."""
+    from ..core.cells import CellGraph
+    from ..ros.config import planner_config_from_params
+
+    data = parse_bag(bag, plant)
+    params = dict(data.meta.get("planner", {}))
+    params["plant_file"] = str(data.plant_path)
+    cfg = planner_config_from_params(params, data.plant.params,
+                                     [f.agv_id for f in data.plant.fleet])
+    return data, params, cfg, CellGraph(data.plant, cfg.planning.cell_length_m)
+
+
 def replay(bag: str | Path, plant: str | None = None, progress=None) -> ReplayResult:
     """Replay ``bag`` offline; see the module doc."""
     from ..control.factory import make_controller
-    from ..core.cells import CellGraph
     from ..core.routes import RouteDatabase
-    from ..ros.config import planner_config_from_params
     from ..ros.planner_logic import FleetTracker, PlanningCycle, build_commands
 
     t_wall = time.perf_counter()
-    data = parse_bag(bag, plant)
+    data, params, cfg, cells = _recorded_planner(bag, plant)
     pl = data.plant
-    params = dict(data.meta.get("planner", {}))
-    params["plant_file"] = str(data.plant_path)
-    cfg = planner_config_from_params(params, pl.params, [f.agv_id for f in pl.fleet])
-    cells = CellGraph(pl, cfg.planning.cell_length_m)
     routes = RouteDatabase(cells)
 
     results: list[CycleResult] = []
@@ -369,30 +376,17 @@ def replay_live(bag: str | Path, plant: str | None = None, *, domain_id: int | N
     the recorded inputs in lockstep (:mod:`agv_fleet_manager.ros.replay_driver_node`). Each
     cycle's received commands are compared with the recorded ones and checked with the
     independent validator; solve time is the planner's reported one."""
-    import tempfile
 
     import yaml
 
-    from ..core.cells import CellGraph
     from ..ros import demo
     from ..ros import env as ros_env
-    from ..ros.config import planner_config_from_params
     from ..ros.planner_logic import CommandSpec, WaypointSpec
 
     t_wall = time.perf_counter()
-    data = parse_bag(bag, plant)
+    data, params, cfg, cells = _recorded_planner(bag, plant)
     pl = data.plant
-    params = dict(data.meta.get("planner", {}))
-    params["plant_file"] = str(data.plant_path)
-    cfg = planner_config_from_params(params, pl.params, [f.agv_id for f in pl.fleet])
-    cells = CellGraph(pl, cfg.planning.cell_length_m)
-    domain_id = demo.default_domain_id() if domain_id is None else domain_id
-    env = ros_env.ros_environment(domain_id)
-    why = ros_env.ros_import_problem(env)
-    if why:
-        raise RuntimeError(why)
-    logs = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="agv_fleet_replay_"))
-    logs.mkdir(parents=True, exist_ok=True)
+    env, logs = demo.prepare_run(domain_id, log_dir, "agv_fleet_replay_")
     pfile = logs / "planner_params.yaml"
     pfile.write_text(yaml.safe_dump({"planner": {"ros__parameters": {
         **{k: v for k, v in params.items() if v is not None and v != []},

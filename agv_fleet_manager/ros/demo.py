@@ -113,6 +113,20 @@ def default_domain_id() -> int:
     return 100 + os.getpid() % 100
 
 
+def prepare_run(domain_id: int | None, log_dir: str | None, prefix: str
+                ) -> tuple[dict, Path]:
+    """(children's ROS environment on ``domain_id`` (default: a private one), log folder
+    (``log_dir`` or a new temporary one)). Raises RuntimeError when ROS is not importable."""
+    domain_id = default_domain_id() if domain_id is None else domain_id
+    env = ros_env.ros_environment(domain_id)
+    why = ros_env.ros_import_problem(env)
+    if why:
+        raise RuntimeError(why)
+    logs = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix=prefix))
+    logs.mkdir(parents=True, exist_ok=True)
+    return env, logs
+
+
 def _pf(name: str) -> list[str]:
     f = ros_env.params_file(name)
     return ["--params-file", str(f)] if f else []
@@ -218,13 +232,7 @@ def run_demo(*, plant: str = "paper", solver: str = "sa", duration_s: float = 10
     if not pl.fleet:
         raise RuntimeError(f"plant {pl.name!r} has no fleet section to run")
     agv_ids = [f.agv_id for f in pl.fleet]
-    domain_id = default_domain_id() if domain_id is None else domain_id
-    env = ros_env.ros_environment(domain_id)
-    why = ros_env.ros_import_problem(env)
-    if why:
-        raise RuntimeError(why)
-    logs = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="agv_fleet_demo_"))
-    logs.mkdir(parents=True, exist_ok=True)
+    env, logs = prepare_run(domain_id, log_dir, "agv_fleet_demo_")
     fleet = Fleet(log_dir=logs)
     t_wall = time.monotonic()
     try:
