@@ -232,6 +232,7 @@ def run_demo(*, plant: str = "paper", solver: str = "sa", duration_s: float = 10
     if not pl.fleet:
         raise RuntimeError(f"plant {pl.name!r} has no fleet section to run")
     agv_ids = [f.agv_id for f in pl.fleet]
+    domain_id = default_domain_id() if domain_id is None else domain_id
     env, logs = prepare_run(domain_id, log_dir, "agv_fleet_demo_")
     fleet = Fleet(log_dir=logs)
     t_wall = time.monotonic()
@@ -282,7 +283,7 @@ def format_report(r: dict) -> str:
     lines = [
         f"agv-fleet demo: plant {r['plant']}, solver {r['solver']}, {r['duration_s']:.0f} s "
         f"plant time in {r['wall_s']:.1f} s wall "
-        f"({r['duration_s'] / max(r['wall_s'], 1e-9):.0f}x real time)",
+        f"({r['duration_s'] / max(r['wall_s'], 1e-9):.2g}x real time)",
         f"  {r['processes']} processes (sim_clock, planner, task_dispatcher, mock AGVs, "
         f"fleet_monitor) on ROS_DOMAIN_ID {r['domain_id']}, loopback DDS",
         f"  working rate {100 * r['working_rate']:.1f} % (waiting {100 * r['waiting_rate']:.1f}"
