@@ -44,11 +44,21 @@ def _records_for_print(recs):
 
 
 def _gave_out(records) -> dict:
+    """Per backend not run at larger sizes: its last measurement, which made it stop."""
     out = {}
-    for r in records:
-        note = r.get("note", "")
-        if note.startswith("not run") and r["backend"] not in out:
-            out[r["backend"]] = note.split("(", 1)[1].rstrip(")")
+    for name in dict.fromkeys(r["backend"] for r in records):
+        mine = [r for r in records if r["backend"] == name]
+        done = [r for r in mine if "p0" in r]
+        if not done:
+            continue
+        last = max(done, key=lambda r: r["size"])
+        later = [r for r in mine if r["size"] > last["size"]]
+        if not later:
+            continue
+        why = [r.get("note", "") for r in later if "licence" in r.get("note", "")]
+        out[name] = (f"{why[0]} at {later[0]['size']}" if why else
+                     f"last measured at {last['size']} (P0 {last['p0']:.3g}, "
+                     f"{tts_mod.fmt_s(last['t_solve_s'])} per solve)")
     return out
 
 
