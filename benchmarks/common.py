@@ -190,7 +190,7 @@ def load_tts(results: Path) -> dict | None:
             if old is None or (measured and not old_measured) or (
                     measured == old_measured and r["instances"] > old["instances"]):
                 best[key] = r
-    t["records"] = [best[k] for k in sorted(order, key=lambda k: (k[0], order.index(k)))]
+    t["records"] = [best[k] for k in sorted(order, key=lambda k: k[0])]  # stable: run order
     t["instances_by_size"] = {}
     for r in t["records"]:
         if "p0" in r:

@@ -167,14 +167,19 @@ def test_snapshot_rejects_bad_detours():
         DetourPolicy(wait_gain=-1)
 
 
-def _dense_detour_snapshot(seed: int, n: int):
-    """A generated warehouse made two-way, AGVs with detours and random priorities."""
+def _two_way_warehouse():
+    """A small generated warehouse with every aisle made two-way (0.5 m AGVs)."""
     plant = warehouse_plant(4, 4, 3, 1)
     g = plant.graph
     for u, v in list(g.edges):
         g.add_edge(v, u, **g.edges[u, v])
-    plant = dataclasses.replace(plant, params=dataclasses.replace(plant.params,
-                                                                  agv_length_m=0.5))
+    return dataclasses.replace(plant, params=dataclasses.replace(plant.params,
+                                                                 agv_length_m=0.5))
+
+
+def _dense_detour_snapshot(seed: int, n: int):
+    """A generated warehouse made two-way, AGVs with detours and random priorities."""
+    plant = _two_way_warehouse()
     cells = CellGraph(plant, 1.0)
     dp = DetourPlanner(cells)
     rng = np.random.default_rng(seed)
@@ -235,12 +240,7 @@ def test_qubo_ground_state_is_ilp_optimum_with_negative_gains(seed):
 def test_lifelong_two_way_warehouse_keeps_finishing_tasks():
     """A dense two-way warehouse: with detours the fleet keeps delivering and never stalls
     for good; every published plan passed the validator."""
-    plant = warehouse_plant(4, 4, 3, 1)
-    g = plant.graph
-    for u, v in list(g.edges):
-        g.add_edge(v, u, **g.edges[u, v])
-    plant = dataclasses.replace(plant, params=dataclasses.replace(plant.params,
-                                                                  agv_length_m=0.5))
+    plant = _two_way_warehouse()
     cells = CellGraph(plant, 1.0)
     picks = sorted(n for n, d in plant.graph.nodes(data=True) if d["pick"])
     starts = separated_starts(plant, 12, 1.0, seed=3)
