@@ -127,3 +127,69 @@ def test_gurobi_size_limit_is_a_typed_error():
         assert "size-limited licence" in str(exc)
     else:
         pytest.skip("this Gurobi licence is not size-limited")
+
+
+DATA = __import__("pathlib").Path(__file__).parent / "data"
+
+
+def test_saved_problem_round_trip(tmp_path):
+    from agv_fleet_manager.core.problem import RouteProblem
+
+    problem = build_problem(*INSTANCES[0])
+    problem.save(tmp_path / "p.npz")
+    back = RouteProblem.load(tmp_path / "p.npz")
+    for k in RouteProblem._SAVED:
+        np.testing.assert_array_equal(getattr(back, k), getattr(problem, k))
+    np.testing.assert_array_equal(back.components, problem.components)
+    a = get_backend("highs").solve(problem, time_limit_s=5.0, seed=0)
+    b = get_backend("highs").solve(back, time_limit_s=5.0, seed=0)
+    assert a.objective == pytest.approx(b.objective)
+    np.savez(tmp_path / "other.npz", x=np.zeros(3))
+    with pytest.raises(ValueError, match="not a saved route problem"):
+        RouteProblem.load(tmp_path / "other.npz")
+
+
+@pytest.mark.parametrize("name", ["highs", "cpsat", "highs+split", "greedy"])
+def test_stale_warm_start_problem(name):
+    """A cycle of the MovingAI warehouse run (detours on) on which HiGHS 1.16 reports the
+    optimum but returns the everyone-holds warm start: the backend must return a plan with
+    the optimum's objective. CP-SAT is the independent check of the optimum."""
+    from agv_fleet_manager.core.problem import RouteProblem
+
+    for needed in ("cpsat", name):
+        av = availability(needed)
+        if not av.available:
+            pytest.skip(f"{needed}: {av.reason}")
+    p = RouteProblem.load(DATA / "highs_stale_warm_start.npz")
+    ref = get_backend("cpsat").solve(p, time_limit_s=10.0, seed=0)
+    assert ref.optimal and ref.objective > 1.0  # holding (objective 0) is not optimal
+    r = get_backend(name).solve(p, time_limit_s=10.0, seed=0)
+    assert r.feasible and p.is_feasible(r.choice)
+    if name != "greedy":
+        assert r.objective == pytest.approx(ref.objective, abs=1e-6)
+    else:
+        assert r.objective <= ref.objective + 1e-9
+
+
+def test_highs_retries_without_warm_start_when_vector_is_stale(monkeypatch):
+    """Whatever HiGHS version: if the returned vector does not have the objective HiGHS
+    reports, the backend solves again without the warm start."""
+    from agv_fleet_manager.core.problem import RouteProblem
+    from agv_fleet_manager.solvers.ilp import HighsBackend
+
+    p = RouteProblem.load(DATA / "highs_stale_warm_start.npz")
+    real = HighsBackend._run
+    calls = []
+
+    def fake(h, lp, problem, warm):
+        x = real(h, lp, problem, warm)
+        calls.append(warm)
+        if warm:  # what HiGHS 1.16 did: the optimum reported, the warm start returned
+            x = np.zeros(problem.num_variables)
+            x[problem.hold_choice()] = 1
+        return x
+
+    monkeypatch.setattr(HighsBackend, "_run", staticmethod(fake))
+    r = get_backend("highs").solve(p, time_limit_s=10.0, seed=0)
+    assert calls == [True, False]
+    assert r.info["stale_warm_start"] and r.objective > 1.0

@@ -369,6 +369,52 @@ class RouteProblem:
         sub.components = sub._components()
         return sub
 
+    # Arrays that define the problem for a solver (see :meth:`save`).
+    _SAVED = ("agv_ptr", "cand_advance", "cand_path", "positions", "priority", "weights",
+              "conflicts", "res_cand", "res_ptr")
+
+    def save(self, path) -> None:
+        """Write what a solver sees (candidates, weights, conflicts, resources, config) to an
+        ``.npz`` file: a cycle's problem to attach to a bug report or keep as a test case.
+        The plant and snapshot are not saved; :meth:`load` gives a problem like
+        :meth:`restrict`'s."""
+        import dataclasses
+        import json
+
+        np.savez_compressed(
+            path, agv_ids=np.array(self.agv_ids, dtype=str),
+            horizon_steps=self.horizon_steps, has_detours=self.has_detours,
+            config=json.dumps(dataclasses.asdict(self.config)),
+            **{k: getattr(self, k) for k in self._SAVED})
+
+    @classmethod
+    def load(cls, path) -> RouteProblem:
+        """A problem written by :meth:`save`.
+
+        Raises:
+            ValueError: the file is not one :meth:`save` wrote (names the missing array).
+        """
+        import json
+
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in (*cls._SAVED, "agv_ids", "config") if k not in z.files]
+            if missing:
+                raise ValueError(f"{path}: not a saved route problem (no {missing[0]!r}); "
+                                 "write it with RouteProblem.save")
+            p = cls.__new__(cls)
+            p.cells = p.snapshot = None
+            p.config = PlanningConfig(**json.loads(str(z["config"])))
+            p.horizon_steps = int(z["horizon_steps"])
+            p.has_detours = bool(z["has_detours"])
+            p.crowded_zones = 0
+            p.agv_ids = tuple(str(a) for a in z["agv_ids"])
+            for k in cls._SAVED:
+                setattr(p, k, np.array(z[k]))
+        p.cand_agv = np.repeat(np.arange(len(p.agv_ptr) - 1), np.diff(p.agv_ptr))
+        p.global_index = np.arange(len(p.cand_agv))
+        p.components = p._components()
+        return p
+
     # -- views ---------------------------------------------------------------------------------
 
     @property

@@ -93,21 +93,49 @@ class HighsBackend(Backend):
         lp.a_matrix_.num_col_ = A
         lp.a_matrix_.num_row_ = mat.shape[0]
         lp.integrality_ = [highspy.HighsVarType.kInteger] * A
-        h.passModel(lp)
-        sol = highspy.HighsSolution()
-        sol.col_value = list(_warm_start_ok(problem))
-        sol.value_valid = True
-        h.setSolution(sol)
         t1 = time.perf_counter()
-        h.run()
+        x = self._run(h, lp, problem, warm=True)
+        stale = False
+        if x is not None and h.getModelStatus() == highspy.HighsModelStatus.kOptimal:
+            # HiGHS 1.16 can report the optimum (objective_function_value) and yet hand back
+            # the warm start as its solution (seen on detour problems where presolve solves
+            # the model). Trust the vector only if it has the reported objective; else solve
+            # again without the warm start.
+            claimed = -h.getInfo().objective_function_value
+            if abs(float(ilp.c @ x) - claimed) > 1e-6 * max(1.0, abs(claimed)):
+                stale = True
+                x = self._run(h, lp, problem, warm=False)
         t_solve = time.perf_counter() - t1
         status = h.modelStatusToString(h.getModelStatus()).lower()
-        x = np.asarray(h.getSolution().col_value)
-        if len(x) != A:
+        if x is None:
             raise BackendError(f"highs: no solution (status {status})")
         optimal = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
+        if stale and optimal:
+            claimed = -h.getInfo().objective_function_value
+            if abs(float(ilp.c @ x) - claimed) > 1e-6 * max(1.0, abs(claimed)):
+                raise BackendError(
+                    f"highs: the solution returned has objective {float(ilp.c @ x):.6g}, "
+                    f"not the optimum {claimed:.6g} it reports, with and without a warm start"
+                )
         return _result(self.name, problem, x, status, optimal, t_solve, t0,
-                       {"mip_gap": h.getInfo().mip_gap})
+                       {"mip_gap": h.getInfo().mip_gap, "stale_warm_start": stale})
+
+    @staticmethod
+    def _run(h, lp, problem, warm: bool):
+        """Pass the model (with the everyone-holds warm start if ``warm``), solve it, return
+        the solution vector (None if there is none)."""
+        import highspy
+
+        h.clearSolver()
+        h.passModel(lp)
+        if warm:
+            sol = highspy.HighsSolution()
+            sol.col_value = list(_warm_start_ok(problem))
+            sol.value_valid = True
+            h.setSolution(sol)
+        h.run()
+        x = np.asarray(h.getSolution().col_value)
+        return x if len(x) == lp.num_col_ else None
 
 
 def _vstack(a, b):
