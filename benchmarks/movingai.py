@@ -120,6 +120,9 @@ def main(argv=None):
     ap.add_argument("--yield-parked", choices=("on", "off"), default="on")
     ap.add_argument("--rerank-steps", type=int, default=50)
     ap.add_argument("--livelock-steps", type=int, default=0)
+    ap.add_argument("--keep-pusher-steps", type=int, default=None,
+                    help="standoff rule: steps before an AGV back from giving way may make "
+                         "the one it gave way to leave its goal (0: no such rule)")
     ap.add_argument("--returning-priority", choices=("parked", "task"), default="parked",
                     help="priority of an AGV on its way back after moving aside")
     ap.add_argument("--progress", action="store_true")
@@ -127,8 +130,8 @@ def main(argv=None):
     a = ap.parse_args(argv)
     if a.agents < 1:
         ap.error(f"--agents must be >= 1, got {a.agents}")
-    kw = {k: v for k, v in (("wait_gain", a.wait_gain), ("wait_cap", a.wait_cap))
-          if v is not None}
+    kw = {k: v for k, v in (("wait_gain", a.wait_gain), ("wait_cap", a.wait_cap),
+                            ("keep_pusher_steps", a.keep_pusher_steps)) if v is not None}
     policy = DetourPolicy(priority_by=a.priority_by, yield_parked=a.yield_parked == "on",
                           rerank_steps=a.rerank_steps, livelock_steps=a.livelock_steps,
                           returning_parked_priority=a.returning_priority == "parked", **kw)

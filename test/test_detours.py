@@ -274,6 +274,39 @@ def test_wait_for_graph_and_who_gives_way():
     # a cycle of three: the lowest gives way to the one waiting for it
     blocker = np.array([1, 2, 0])
     assert standoffs(blocker, np.array([3.0, 1.0, 2.0]), np.zeros(3, bool)) == [(1, 0)]
+    # a parked AGV does not give way to one it once made leave its goal
+    blocker = np.array([1, 0, 3, -1, 0])
+    without = standoffs(blocker, prio, parked)
+    assert (3, 2) in without
+    assert standoffs(blocker, prio, parked, keep={(2, 3)}) == [p for p in without
+                                                              if p != (3, 2)]
+
+
+@pytest.mark.parametrize("pushed", [False, True])
+def test_agv_back_from_giving_way_does_not_push_out_the_one_it_gave_way_to(pushed):
+    """y left its goal c1 for w (now parked at c3) and drives home through c3: w gives way
+    to it only if w never made it leave (else each pushes the other out in turn)."""
+    plant = corridor(7, 3)
+    cells = CellGraph(plant, 1.0)
+    ctl = make_controller("greedy", plant, cells, GRID)
+    sim = Simulator(plant, cells, GRID, ctl, starts={"w": "c3", "y": "c5"},
+                    tasks=OneShot({"w": "c3", "y": "c1"}), detours=DetourPolicy())
+    w, y = sim.agvs
+    assert w.done and not y.done
+    y.aside, y.still_steps = True, 5
+    if pushed:
+        y.pushed_by.add(0)
+    occ = np.zeros(cells.num_cells, dtype=bool)
+    occ[[w.cell, y.cell]] = True
+    sim._resolve_standoffs(occ)
+    if pushed:
+        assert w.yield_to is None and w.done
+    else:
+        assert w.yield_to == 1 and w.route[-1] == cells.node_cell["s"]
+    # after waiting keep_pusher_steps the rule lapses (y may have no way round)
+    y.still_steps = DetourPolicy().keep_pusher_steps
+    sim._resolve_standoffs(occ)
+    assert w.yield_to == 1
 
 
 def test_refuge_is_off_the_other_route_and_respects_the_check():

@@ -31,7 +31,9 @@ break the standoff:
   long one-lane aisle needs one side to back out much further. :func:`waits_for` builds the
   wait-for graph (each waiting AGV → the first AGV on its path ahead); in every cycle of it
   (a head-on pair is a cycle of two) the member of lowest priority gives way, and a parked
-  AGV that someone runs into gives way to it (:func:`standoffs`). Giving way means driving to
+  AGV that someone runs into gives way to it (:func:`standoffs`), except to an AGV it once
+  made leave its goal (that one goes round instead: else two AGVs whose goals share a
+  one-lane aisle can push each other out of it for ever). Giving way means driving to
   the nearest cell off the other's route (:func:`refuge_path`), preferring one from which the
   way home does not cross the other's goal, waiting there until the other's path no longer
   crosses its own (or a timeout), then resuming. The simulator applies it
@@ -81,6 +83,10 @@ class DetourPolicy:
         rerank_steps: if > 0, the tie-break order changes every this many steps (so that a
             repeating pattern of who gives way cannot last).
         tie_break: spread of the fixed per-AGV tie-break added to the priority.
+        keep_pusher_steps: an AGV that had to leave its goal for another may not, on its
+            way back, make that one leave its goal in turn (it goes round it: its re-route
+            charges for cells of standing AGVs) until it has waited this many steps; 0
+            turns the rule off.
     """
 
     neighbours: bool = True
@@ -100,6 +106,7 @@ class DetourPolicy:
     yield_parked: bool = True
     rerank_steps: int = 50
     returning_parked_priority: bool = True
+    keep_pusher_steps: int = 30
 
     def __post_init__(self):
         for name in ("penalty_cells", "parked_priority", "wait_gain", "tie_break"):
@@ -107,7 +114,7 @@ class DetourPolicy:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
                 raise ValueError(f"{name} must be a number >= 0, got {v!r}")
         for name in ("stuck_steps", "wait_cap", "escape_limit", "memory_steps", "rerank_steps",
-                     "livelock_steps"):
+                     "livelock_steps", "keep_pusher_steps"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
@@ -288,10 +295,13 @@ def waits_for(cells_now: np.ndarray, paths: list, waiting: np.ndarray) -> np.nda
 
 
 def standoffs(blocker: np.ndarray, priority: np.ndarray, parked: np.ndarray,
-              yield_parked: bool = True) -> list[tuple[int, int]]:
+              yield_parked: bool = True, keep: set | None = None) -> list[tuple[int, int]]:
     """Who gives way to whom: ``(yielder, winner)`` pairs from the wait-for graph.
 
-    * a parked AGV that a waiting AGV runs into gives way to it;
+    * a parked AGV that a waiting AGV runs into gives way to it, unless ``(waiting, parked)``
+      is in ``keep`` (the parked one once made the waiting one leave its goal: pushing it
+      out in turn is how two AGVs whose goals share a one-lane aisle push each other out of
+      it for ever, one from each end);
     * in a cycle of waits (a head-on pair is a cycle of two) the member of lowest priority
       gives way to the one waiting for it.
     Every AGV yields at most once.
@@ -299,9 +309,10 @@ def standoffs(blocker: np.ndarray, priority: np.ndarray, parked: np.ndarray,
     n = len(blocker)
     out: list[tuple[int, int]] = []
     taken = np.zeros(n, dtype=bool)
+    keep = keep or set()
     for i in np.flatnonzero(blocker >= 0):
         j = int(blocker[i])
-        if yield_parked and parked[j] and not taken[j]:
+        if yield_parked and parked[j] and not taken[j] and (int(i), j) not in keep:
             taken[j] = True
             out.append((j, int(i)))
     state = np.zeros(n, dtype=np.int8)  # 0 new, 1 on the current walk, 2 done

@@ -50,6 +50,7 @@ class AgvRun:
     best_togo: float = math.inf  # least distance to its goal so far, and steps since then
     no_progress_steps: int = 0
     progress_goal: int = -1
+    pushed_by: set = field(default_factory=set)  # AGVs it left its goal for (standoff rule)
 
     @property
     def cell(self) -> int:
@@ -349,7 +350,9 @@ class Simulator:
                                       self._rank(i)) for i, a in enumerate(agvs)])
         R = self.config.min_separation_cells - 1
         bptr, bidx = self.cells.balls(R)
-        pairs = standoffs(blocker, prio, holding, pol.yield_parked)
+        keep = {(i, j) for i, a in enumerate(agvs) if a.still_steps < pol.keep_pusher_steps
+                for j in a.pushed_by} if pol.keep_pusher_steps else None
+        pairs = standoffs(blocker, prio, holding, pol.yield_parked, keep)
         tried = set()
         while pairs:
             y, w = pairs.pop(0)
@@ -383,6 +386,7 @@ class Simulator:
                 ay.yield_goal = ay.route[-1]
             if ay.done:
                 ay.done, ay.aside = False, True
+                ay.pushed_by.add(w)
             ay.route, ay.index = path, 0
             ay.yield_to, ay.yield_steps = w, 0
 
@@ -475,6 +479,7 @@ class Simulator:
                         a.age_steps = 0
                         if a.aside:  # back at its goal after letting another pass
                             a.done, a.aside = True, False
+                            a.pushed_by.clear()
                             a.route, a.index = (a.cell,), 0
                             self.last_arrival[a.agv_id] = (step + 1) * dt
                             continue
