@@ -117,6 +117,10 @@ def run_size(n: int, backends: list[str], cycles: int, seed: int, time_limit_s: 
         w0 = time.perf_counter()
         res = sim.run(cycles * cfg.period_s)
         wall = time.perf_counter() - w0
+        # A stall episode (60 s without moving while holding a task) that has not ended by
+        # the end of the run: an unresolved deadlock as far as this run can tell.
+        stuck = int(round(DEADLOCK_TIMEOUT_S / cfg.dt_s))
+        unresolved = sum(a.has_task and a.still_steps >= stuck for a in sim.agvs)
         tot = np.array([p["total"] for p in ctl.parts]) * 1e3
         part = {k: float(np.median([p[k] for p in ctl.parts]) * 1e3)
                 for k in ("build", "solve", "validate")}
@@ -131,7 +135,8 @@ def run_size(n: int, backends: list[str], cycles: int, seed: int, time_limit_s: 
             "peak_rss_mb": peak_rss_mb(), "tasks_per_h": res.throughput_tasks_per_h,
             "tasks_done": res.tasks_done, "working_rate": res.working_rate,
             "collisions": res.collisions, "near_misses": res.near_misses,
-            "deadlocks": res.deadlocks, "min_distance_m": res.min_distance_m,
+            "deadlocks": res.deadlocks, "unresolved_deadlocks": unresolved,
+            "min_distance_m": res.min_distance_m,
             "fallbacks": res.fallbacks, "validator_rejections": res.validator_rejections,
             "simulated_s": res.duration_s, "wall_s": wall, "setup_s": setup,
         }
@@ -232,14 +237,16 @@ def print_exact(e: dict) -> None:
 def table(data: dict) -> str:
     """The scale records as a markdown table."""
     L = ["| AGVs | backend | cells | binaries | p50 ms | p99 ms | build / solve / validate ms "
-         "(median) | peak RSS MB | tasks/h | collisions | deadlocks | cycles (optimal) |",
+         "(median) | peak RSS MB | tasks/h | collisions | stall episodes / unresolved | "
+         "cycles (optimal) |",
          "|---:|---|---:|---:|---:|---:|---|---:|---:|---:|---:|---|"]
     for r in data["records"]:
         opt = f" ({r['optimal_cycles']})" if r["optimal_cycles"] else ""
         L.append(f"| {r['agvs']} | `{r['backend']}` | {r['cells']} | {r['binaries']} | "
                  f"{r['p50_ms']:.1f} | {r['p99_ms']:.1f} | {r['build_ms']:.1f} / "
                  f"{r['solve_ms']:.1f} / {r['validate_ms']:.1f} | {r['peak_rss_mb']:.0f} | "
-                 f"{r['tasks_per_h']:.0f} | {r['collisions']} | {r['deadlocks']} | "
+                 f"{r['tasks_per_h']:.0f} | {r['collisions']} | {r['deadlocks']} / "
+                 f"{r.get('unresolved_deadlocks', '?')} | "
                  f"{r['cycles']}{opt} |")
     return "\n".join(L)
 
@@ -283,17 +290,22 @@ def targets(data: dict, backend: str = "highs+split") -> list[str]:
                    f"{verdict(ok)}")
     if data["records"]:
         coll = sum(r["collisions"] for r in data["records"])
-        dead = sum(r["deadlocks"] for r in data["records"])
+        episodes = sum(r["deadlocks"] for r in data["records"])
+        # Older records have no 'unresolved_deadlocks': count their stall episodes instead.
+        dead = sum(r.get("unresolved_deadlocks", r["deadlocks"]) for r in data["records"])
         rej = sum(r["validator_rejections"] for r in data["records"])
         short = min(r["simulated_s"] for r in data["records"]) < DEADLOCK_TIMEOUT_S
         per = {}
         for r in data["records"]:
             c, d = per.get(r["backend"], (0, 0))
-            per[r["backend"]] = (c + r["collisions"], d + r["deadlocks"])
+            per[r["backend"]] = (c + r["collisions"],
+                                 d + r.get("unresolved_deadlocks", r["deadlocks"]))
         by = "; ".join(f"`{b}` {c}/{d}" for b, (c, d) in per.items())
         out.append(f"- zero collisions and zero unresolved deadlocks in every run "
-                   f"({len(data['records'])} runs): {coll} collisions, {dead} deadlocks "
-                   f"(collisions/deadlocks per backend: {by}), "
+                   f"({len(data['records'])} runs): {coll} collisions, {dead} unresolved "
+                   f"deadlocks (collisions/unresolved per backend: {by}; stall episodes, "
+                   f"an AGV with a task {DEADLOCK_TIMEOUT_S:g} s without moving: {episodes} "
+                   f"in all, unresolved = not ended when the run did), "
                    f"{rej} plans rejected by the validator, "
                    + ("not shown: some runs are shorter than the deadlock timeout "
                       f"({DEADLOCK_TIMEOUT_S:g} s)" if short and coll == 0 and dead == 0

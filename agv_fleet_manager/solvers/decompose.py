@@ -40,6 +40,12 @@ def _solve_batch(args):
     return out
 
 
+def _share(t_end: float, parts: float) -> float:
+    """Seconds for one of ``parts`` equal shares of the time left until ``t_end`` (at least
+    a millisecond: every batch still gets a solver call, which returns its best so far)."""
+    return max(1e-3, (t_end - time.perf_counter()) / max(parts, 1.0))
+
+
 class DecomposingBackend(Backend):
     """Wraps a registered backend: components solved separately, in parallel when large;
     with an exact inner backend, small components by the frontier DP first.
@@ -147,16 +153,20 @@ class DecomposingBackend(Backend):
         subs = [problem.restrict(np.concatenate([comps[k] for k in g])) for g in groups]
         optimal, feasible = True, True
         statuses: dict[str, int] = {}
+        # The time limit is for the whole solve: each batch gets its share of what is left
+        # (a worker runs len(subs) / workers batches one after another).
+        t_end = t0 + time_limit_s
         if parallel:
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(self.workers)
-            jobs = [(self.inner_name, self.inner_options, [s], time_limit_s,
+            share = _share(t_end, len(subs) / self.workers)
+            jobs = [(self.inner_name, self.inner_options, [s], share,
                      None if seed is None else (seed + k) % 2**32) for k, s in enumerate(subs)]
             results = [r[0] for r in self._pool.map(_solve_batch, jobs)]
         else:
             results = []
             for k, sub in enumerate(subs):
-                r = self.inner.solve(sub, time_limit_s=time_limit_s,
+                r = self.inner.solve(sub, time_limit_s=_share(t_end, len(subs) - k),
                                      seed=None if seed is None else (seed + k) % 2**32)
                 results.append((r.choice, r.optimal, r.feasible, r.status))
         for group, sub, (local_choice, opt, feas, status) in zip(groups, subs, results):
