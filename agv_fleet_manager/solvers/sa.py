@@ -19,8 +19,7 @@ class SimulatedAnnealingBackend(QuboBackend):
     Args:
         num_reads: anneals per solve.
         num_sweeps: sweeps per anneal.
-        batch: reads per sampler call at most (the time limit is checked between calls;
-            near the limit a call takes fewer, see :meth:`sample`).
+        batch: reads per sampler call (the time limit is checked between calls).
         beta_schedule_type: "geometric" or "linear" (dwave-samplers).
     """
 
@@ -41,15 +40,9 @@ class SimulatedAnnealingBackend(QuboBackend):
         self.batch = batch
         self.beta_schedule_type = beta_schedule_type
 
-    #: estimated work (reads x sweeps x (variables + 2 x interactions)) above which the
-    #: first sampler call is a short probe that measures the time per read
-    PROBE_WORK = 5e7
-
     def sample(self, problem, *, time_limit_s, seed):
         """Reads in batches until ``num_reads`` or the time limit, which counts from the
-        start (building the BQM included). On a large problem the first call is a probe of
-        a few reads; each later call takes only as many reads as fit in the time left, so
-        a solve overruns its limit by at most about one read."""
+        start (building the BQM included); at least one batch runs."""
         samplers = lazy_import("dwave.samplers", "dwave-samplers")
         t_end = time.perf_counter() + time_limit_s
         sampler = samplers.SimulatedAnnealingSampler()
@@ -57,18 +50,8 @@ class SimulatedAnnealingBackend(QuboBackend):
         rng = np.random.default_rng(check_seed(seed))
         rows = []
         done = 0
-        per_read = None
-        work = self.num_reads * self.num_sweeps * (bqm.num_variables + 2 * bqm.num_interactions)
         while done < self.num_reads:
             n = min(self.batch, self.num_reads - done)
-            if per_read is not None:
-                fit = int((t_end - time.perf_counter()) / per_read) if per_read > 0 else n
-                if fit < 1:
-                    break
-                n = min(n, fit)
-            elif work > self.PROBE_WORK:
-                n = min(n, max(1, self.batch // 16))
-            t = time.perf_counter()
             ss = sampler.sample(
                 bqm,
                 num_reads=n,
@@ -76,7 +59,6 @@ class SimulatedAnnealingBackend(QuboBackend):
                 beta_schedule_type=self.beta_schedule_type,
                 seed=int(rng.integers(2**31 - 1)),
             )
-            per_read = (time.perf_counter() - t) / n
             rows.append(bqm_to_matrix(ss, problem))
             done += n
             if time.perf_counter() >= t_end:
