@@ -94,29 +94,31 @@ class HighsBackend(Backend):
         lp.a_matrix_.num_row_ = mat.shape[0]
         lp.integrality_ = [highspy.HighsVarType.kInteger] * A
         t1 = time.perf_counter()
-        x = self._run(h, lp, problem, warm=True)
-        stale = False
-        if x is not None and h.getModelStatus() == highspy.HighsModelStatus.kOptimal:
-            # HiGHS 1.16 can report the optimum (objective_function_value) and yet hand back
-            # the warm start as its solution (seen on detour problems where presolve solves
-            # the model). Trust the vector only if it has the reported objective; else solve
-            # again without the warm start.
+        optimal_status = highspy.HighsModelStatus.kOptimal
+
+        def stale_vector(x):
+            """Optimal, but the vector lacks the objective HiGHS reports for it. HiGHS 1.16
+            did this on a MovingAI detour cycle (test/data/highs_stale_warm_start.npz): it
+            handed back the warm start."""
+            if x is None or h.getModelStatus() != optimal_status:
+                return False
             claimed = -h.getInfo().objective_function_value
-            if abs(float(ilp.c @ x) - claimed) > 1e-6 * max(1.0, abs(claimed)):
-                stale = True
-                x = self._run(h, lp, problem, warm=False)
+            return abs(float(ilp.c @ x) - claimed) > 1e-6 * max(1.0, abs(claimed))
+
+        x = self._run(h, lp, problem, warm=True)
+        stale = stale_vector(x)
+        if stale:  # solve again without the warm start
+            x = self._run(h, lp, problem, warm=False)
+            if stale_vector(x):
+                raise BackendError(
+                    f"highs: the solution returned has objective {float(ilp.c @ x):.6g}, not "
+                    f"the optimum {-h.getInfo().objective_function_value:.6g} it reports, "
+                    "with and without a warm start")
         t_solve = time.perf_counter() - t1
         status = h.modelStatusToString(h.getModelStatus()).lower()
         if x is None:
             raise BackendError(f"highs: no solution (status {status})")
-        optimal = h.getModelStatus() == highspy.HighsModelStatus.kOptimal
-        if stale and optimal:
-            claimed = -h.getInfo().objective_function_value
-            if abs(float(ilp.c @ x) - claimed) > 1e-6 * max(1.0, abs(claimed)):
-                raise BackendError(
-                    f"highs: the solution returned has objective {float(ilp.c @ x):.6g}, "
-                    f"not the optimum {claimed:.6g} it reports, with and without a warm start"
-                )
+        optimal = h.getModelStatus() == optimal_status
         return _result(self.name, problem, x, status, optimal, t_solve, t0,
                        {"mip_gap": h.getInfo().mip_gap, "stale_warm_start": stale})
 
