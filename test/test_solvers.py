@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -129,7 +131,7 @@ def test_gurobi_size_limit_is_a_typed_error():
         pytest.skip("this Gurobi licence is not size-limited")
 
 
-DATA = __import__("pathlib").Path(__file__).parent / "data"
+DATA = Path(__file__).parent / "data"
 
 
 def test_saved_problem_round_trip(tmp_path):
