@@ -15,7 +15,9 @@ Reported: success (AGVs at their goal at the end), sum of costs and makespan (ti
 AGV's cost is the last time it came to rest at its goal, so moving aside later counts),
 collisions and near misses (the simulator's own check), stall episodes (an AGV with a task
 that did not move for ``--deadlock-s``), unresolved (AGVs not at their goal and stalled at
-the end), wall time and the planner's per-cycle latency.
+the end), wall time and the planner's per-cycle latency, and the coordinated maneuvers the
+simulator's deadlock rule started (how many, how they ended, the time their searches took:
+that search runs outside the planner's cycle, so it is not in the latency).
 """
 
 from __future__ import annotations
@@ -96,6 +98,8 @@ def run(map_path: str, scen_path: str, agents: int, backend: str, detours: bool,
         "latency_ms": res.latency_ms, "cycles": res.cycles,
         "wall_s": round(res.wall_s, 2), "setup_s": round(setup, 2),
         "not_reached": [a.agv_id for a in sim.agvs if not a.done][:50],
+        "maneuvers": {k: round(v, 4) if isinstance(v, float) else v
+                      for k, v in sim.maneuver_stats.items()},
     }
 
 
@@ -125,13 +129,17 @@ def main(argv=None):
                          "the one it gave way to leave its goal (0: no such rule)")
     ap.add_argument("--returning-priority", choices=("parked", "task"), default="parked",
                     help="priority of an AGV on its way back after moving aside")
+    ap.add_argument("--maneuver-after", type=int, default=None,
+                    help="steps without getting nearer its goal after which an AGV starts a "
+                         "coordinated maneuver with those around it (0: never)")
     ap.add_argument("--progress", action="store_true")
     ap.add_argument("--out", default="out/results/movingai.json")
     a = ap.parse_args(argv)
     if a.agents < 1:
         ap.error(f"--agents must be >= 1, got {a.agents}")
     kw = {k: v for k, v in (("wait_gain", a.wait_gain), ("wait_cap", a.wait_cap),
-                            ("keep_pusher_steps", a.keep_pusher_steps)) if v is not None}
+                            ("keep_pusher_steps", a.keep_pusher_steps),
+                            ("maneuver_after_steps", a.maneuver_after)) if v is not None}
     policy = DetourPolicy(priority_by=a.priority_by, yield_parked=a.yield_parked == "on",
                           rerank_steps=a.rerank_steps, livelock_steps=a.livelock_steps,
                           returning_parked_priority=a.returning_priority == "parked", **kw)
@@ -146,7 +154,8 @@ def main(argv=None):
           f"makespan {r['makespan']}, collisions {r['collisions']}, near misses "
           f"{r['near_misses']}, stall episodes {r['stall_episodes']}, unresolved "
           f"{r['unresolved_deadlocks']}, wall {r['wall_s']} s, latency p50 "
-          f"{r['latency_ms']['p50']:.1f} ms p99 {r['latency_ms']['p99']:.1f} ms")
+          f"{r['latency_ms']['p50']:.1f} ms p99 {r['latency_ms']['p99']:.1f} ms, maneuvers "
+          f"{r['maneuvers']['started']} (search max {r['maneuvers']['search_s_max']:.2f} s)")
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(r, indent=2) + "\n")

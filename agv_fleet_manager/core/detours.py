@@ -87,6 +87,13 @@ class DetourPolicy:
             way back, make that one leave its goal in turn (it goes round it: its re-route
             charges for cells of standing AGVs) until it has waited this many steps; 0
             turns the rule off.
+        maneuver_after_steps: an AGV with a task that has come no nearer its goal (its own
+            goal, also while giving way or back from moving aside) for this many steps starts
+            a coordinated maneuver (:mod:`.maneuver`) with the AGVs around it; 0 turns it off.
+        maneuver_radius: the maneuver's region: cells within this many moves of the stuck
+            AGVs' shortest ways home.
+        maneuver_max_agents: at most this many AGVs in one maneuver (the region shrinks).
+        maneuver_tries: orders of prioritized planning tried before giving up for now.
     """
 
     neighbours: bool = True
@@ -107,6 +114,10 @@ class DetourPolicy:
     rerank_steps: int = 50
     returning_parked_priority: bool = True
     keep_pusher_steps: int = 30
+    maneuver_after_steps: int = 60
+    maneuver_radius: int = 6
+    maneuver_max_agents: int = 12
+    maneuver_tries: int = 30
 
     def __post_init__(self):
         for name in ("penalty_cells", "parked_priority", "wait_gain", "tie_break"):
@@ -114,7 +125,8 @@ class DetourPolicy:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
                 raise ValueError(f"{name} must be a number >= 0, got {v!r}")
         for name in ("stuck_steps", "wait_cap", "escape_limit", "memory_steps", "rerank_steps",
-                     "livelock_steps", "keep_pusher_steps"):
+                     "livelock_steps", "keep_pusher_steps", "maneuver_after_steps",
+                     "maneuver_radius", "maneuver_max_agents", "maneuver_tries"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"{name} must be an integer >= 0, got {v!r}")

@@ -19,6 +19,7 @@ from scipy.spatial import cKDTree
 
 from ..core.cells import CellGraph
 from ..core.detours import DetourPlanner, DetourPolicy, refuge_path, standoffs, waits_for
+from ..core.maneuver import Maneuver, joint_plan, region
 from ..core.plant import Plant
 from ..core.routes import RouteDatabase
 from ..core.types import AgvSnapshot, FleetSnapshot, PlanningConfig
@@ -51,6 +52,12 @@ class AgvRun:
     no_progress_steps: int = 0
     progress_goal: int = -1
     pushed_by: set = field(default_factory=set)  # AGVs it left its goal for (standoff rule)
+    home_best: float = math.inf  # least distance to its own goal since it last had a new one
+    home_goal: int = -1
+    stale_steps: int = 0  # steps since then that it came no nearer (maneuver trigger)
+    maneuver: Maneuver | None = None  # taking part in a coordinated maneuver
+    maneuver_slot: int = -1  # its index among the maneuver's members
+    maneuver_home: int = -1  # the cell it heads for once the maneuver is over
 
     @property
     def cell(self) -> int:
@@ -193,6 +200,10 @@ class Simulator:
         self.detour_planner = DetourPlanner(cells) if detours is not None else None
         self._offered: list = []
         self._step = 0
+        self.maneuvers: list[Maneuver] = []  # under way
+        self.maneuver_stats = {"started": 0, "finished": 0, "aborted": 0, "no_plan": 0,
+                               "agents": 0, "search_s_total": 0.0, "search_s_max": 0.0}
+        self._maneuver_seed = 0
         self.agvs: list[AgvRun] = []
         self._cell_node = {c: n for n, c in cells.node_cell.items()}
         if starts is not None:
@@ -227,6 +238,18 @@ class Simulator:
             self.tasks_done += 1
             self._next_task(a, time_s)
 
+    def _arrive(self, a: AgvRun, time_s: float) -> None:
+        """A task-route AGV reached the end of its route: its goal."""
+        a.age_steps = 0
+        if a.aside:  # back at its goal after letting another pass
+            a.done, a.aside = True, False
+            a.pushed_by.clear()
+            a.route, a.index = (a.cell,), 0
+            self.last_arrival[a.agv_id] = time_s
+            return
+        self.tasks_done += 1
+        self._next_task(a, time_s)
+
     def snapshot(self, cycle: int, time_s: float) -> FleetSnapshot:
         if self.detours is not None:
             return self._detour_snapshot(cycle, time_s)
@@ -246,10 +269,21 @@ class Simulator:
         # Cells of AGVs that stand still (parked, waiting): what a re-route goes around.
         still = np.zeros(self.cells.num_cells, dtype=bool)
         still[[a.cell for a in self.agvs if a.done or a.still_steps > 0]] = True
+        self._track_progress()
+        if pol.maneuver_after_steps:
+            self._update_maneuvers(time_s)
         self._resolve_standoffs(occ)
         out, self._offered = [], []
         for i, a in enumerate(self.agvs):
             c = a.cell
+            if a.maneuver is not None:  # follows its part of a coordinated maneuver
+                m = a.maneuver
+                k = m.allowed(a.maneuver_slot, [self.agvs[j].index for j in m.agents])
+                path = a.route[a.index : min(k, a.index + self.lookahead - 1) + 1]
+                out.append(AgvSnapshot(a.agv_id, path, active=len(path) > 1,
+                                       priority=self._maneuver_priority()))
+                self._offered.append(())
+                continue
             if a.yield_to is not None and a.index == len(a.route) - 1:
                 out.append(AgvSnapshot(a.agv_id, (c,)))  # waits in its refuge
                 self._offered.append(())
@@ -301,6 +335,161 @@ class Simulator:
             self._offered.append(full)
         return FleetSnapshot(tuple(out), time_s=time_s, cycle=cycle)
 
+    def _home(self, a: AgvRun) -> int:
+        """The cell an AGV is ultimately heading for: its goal (also while giving way, or
+        on its way back after moving aside), or its cell when parked."""
+        if a.maneuver is not None:
+            return a.maneuver_home
+        if a.done:
+            return a.cell
+        return a.yield_goal if a.yield_to is not None else a.route[-1]
+
+    def _maneuver_priority(self) -> float:
+        """Above every AGV outside a maneuver: the others make way for it."""
+        pol = self.detours
+        return pol.priority(pol.wait_cap, 1.0) + 1.0
+
+    def _track_progress(self) -> None:
+        """Steps each AGV with a task has come no nearer its own goal (the maneuver trigger)."""
+        dp, E = self.detour_planner, self.config.execute_steps
+        for a in self.agvs:
+            if a.loop or a.maneuver is not None:
+                continue
+            home = self._home(a)
+            if a.done:
+                a.home_goal, a.home_best, a.stale_steps = home, 0.0, 0
+                continue
+            if home != a.home_goal:
+                a.home_goal, a.home_best = home, math.inf
+            d = dp.distance(a.cell, home)
+            if d < a.home_best:
+                a.home_best, a.stale_steps = d, 0
+            else:
+                a.stale_steps += E
+
+    def _ball(self):
+        """cell -> cells within the separation (a maneuver's conflict test)."""
+        bptr, bidx = self.cells.balls(self.config.min_separation_cells - 1)
+        cache: dict[int, list[int]] = {}
+
+        def ball(c):
+            hit = cache.get(c)
+            if hit is None:
+                hit = cache[c] = [int(x) for x in bidx[bptr[c] : bptr[c + 1]]]
+            return hit
+
+        return ball
+
+    def _update_maneuvers(self, time_s: float) -> None:
+        """End maneuvers that are done (or overdue), then start one for each knot of AGVs
+        that have come no nearer their goals for ``maneuver_after_steps``."""
+        pol, agvs = self.detours, self.agvs
+        for m in list(self.maneuvers):
+            m.steps += self.config.execute_steps
+            done = m.finished([agvs[k].index for k in m.agents])
+            if done or m.steps > m.info["limit"]:
+                self._end_maneuver(m, time_s, done)
+        stuck = sorted((i for i, a in enumerate(agvs)
+                        if not a.loop and not a.done and a.maneuver is None
+                        and a.stale_steps >= pol.maneuver_after_steps),
+                       key=lambda i: (-agvs[i].stale_steps, i))
+        for i in stuck[:4]:  # a few searches per cycle at most
+            if agvs[i].maneuver is None and agvs[i].stale_steps >= pol.maneuver_after_steps:
+                self._start_maneuver(i, stuck)
+
+    def _start_maneuver(self, i: int, stuck: list[int]) -> None:
+        """Plan a coordinated maneuver for stuck AGV ``i`` and everyone near its way home."""
+        pol, dp, agvs = self.detours, self.detour_planner, self.agvs
+        n_cells = self.cells.num_cells
+        mask = members = None
+        knot = {i}
+        for radius in range(pol.maneuver_radius, 0, -2):
+            knot = {i}
+            seeds = set(dp.shortest(agvs[i].cell, self._home(agvs[i])))
+            mask = region(dp.successors, seeds, radius, n_cells)
+            for k in stuck:  # other stuck AGVs in the region bring their ways home
+                if k not in knot and mask[agvs[k].cell] and agvs[k].maneuver is None:
+                    knot.add(k)
+                    seeds.update(dp.shortest(agvs[k].cell, self._home(agvs[k])))
+            if len(knot) > 1:
+                mask = region(dp.successors, seeds, radius, n_cells)
+            members = [k for k, b in enumerate(agvs) if mask[b.cell]]
+            if len(members) <= pol.maneuver_max_agents:
+                break
+        else:
+            members = None
+
+        def give_up(reason):
+            self.maneuver_stats[reason] = self.maneuver_stats.get(reason, 0) + 1
+            for k in knot:  # try again after as long again
+                agvs[k].stale_steps = 0
+
+        if members is None:
+            return give_up("crowded")
+        if any(agvs[k].loop or agvs[k].maneuver is not None for k in members):
+            return give_up("busy")
+        targets = {}
+        for k in members:
+            b = agvs[k]
+            home = self._home(b)
+            if b.done or (k not in knot and not mask[home]):
+                targets[k] = b.cell
+            else:
+                targets[k] = home
+        taken: dict[int, int] = {}
+        for k in sorted(members, key=lambda k: (k not in knot, not agvs[k].done, k)):
+            t = targets[k]
+            if t in taken:  # a goal shared with another AGV: this one stays where it is
+                t = targets[k] = agvs[k].cell
+            if t in taken:
+                return give_up("no_plan")
+            taken[t] = k
+        t0 = time.perf_counter()
+        paths = joint_plan(dp.successors, self._ball(), mask,
+                           [agvs[k].cell for k in members], [targets[k] for k in members],
+                           t_max=min(400, 2 * int(mask.sum()) + 20), tries=pol.maneuver_tries,
+                           seed=self._maneuver_seed,
+                           first=[s for s, k in enumerate(members) if k in knot])
+        dt = time.perf_counter() - t0
+        self._maneuver_seed += 1
+        st = self.maneuver_stats
+        st["search_s_total"] += dt
+        st["search_s_max"] = max(st["search_s_max"], dt)
+        if paths is None:
+            return give_up("no_plan")
+        m = Maneuver.from_plan(members, paths, self._ball())
+        m.search_s = dt
+        m.info["limit"] = 2 * m.plan_steps + 4 * self.lookahead
+        m.info["parked"] = [agvs[k].done for k in members]
+        st["started"] += 1
+        st["agents"] += len(members)
+        self.maneuvers.append(m)
+        for slot, k in enumerate(members):
+            b = agvs[k]
+            b.maneuver_home = self._home(b)
+            b.yield_to, b.yield_steps, b.pen = None, 0, None
+            b.route, b.index = m.routes[slot], 0
+            b.maneuver, b.maneuver_slot = m, slot
+            if b.done and len(m.routes[slot]) > 1:
+                b.done, b.aside = False, True  # moves off its goal and comes back
+
+    def _end_maneuver(self, m: Maneuver, time_s: float, finished: bool) -> None:
+        """Every member heads home again on its own (or is there)."""
+        dp = self.detour_planner
+        self.maneuvers.remove(m)
+        self.maneuver_stats["finished" if finished else "aborted"] += 1
+        for k in m.agents:
+            a = self.agvs[k]
+            home = a.maneuver_home
+            a.maneuver, a.maneuver_slot = None, -1
+            a.home_goal, a.home_best, a.stale_steps = home, dp.distance(a.cell, home), 0
+            if a.done:  # parked and never moved
+                a.route, a.index = (a.cell,), 0
+                continue
+            a.route, a.index = dp.shortest(a.cell, home), 0
+            if a.cell == home:
+                self._arrive(a, time_s)
+
     def _waiting(self, a: AgvRun) -> bool:
         """Stands still for ``stuck_steps``, or (``livelock_steps``) gets no nearer its goal."""
         pol = self.detours
@@ -346,7 +535,8 @@ class Simulator:
             return
         paths = [a.path_ahead(look) for a in agvs]
         blocker = waits_for(cur, paths, waiting)
-        prio = np.array([pol.priority(a.age_steps if pol.priority_by == "age" else a.still_steps,
+        prio = np.array([self._maneuver_priority() if a.maneuver is not None else
+                         pol.priority(a.age_steps if pol.priority_by == "age" else a.still_steps,
                                       self._rank(i)) for i, a in enumerate(agvs)])
         R = self.config.min_separation_cells - 1
         bptr, bidx = self.cells.balls(R)
@@ -358,7 +548,7 @@ class Simulator:
             y, w = pairs.pop(0)
             tried.add(y)
             ay, aw = agvs[y], agvs[w]
-            if ay.yield_to == w or ay.loop:
+            if ay.yield_to == w or ay.loop or ay.maneuver is not None:
                 continue
             route = np.asarray(aw.route[aw.index:], dtype=np.int64)
             avoid = occ.copy()
@@ -469,22 +659,14 @@ class Simulator:
                 busy_steps += int(busy.sum())
                 busy_agv += busy
                 for a in self.agvs:
-                    if not a.loop and not a.done and (
+                    if not a.loop and not a.done and a.maneuver is None and (
                         a.index == len(a.route) - 1
                         # a detour may pass through its goal: there is there
                         or (self.detours is not None and a.route[a.index] == a.route[-1])
                     ):
                         if a.yield_to is not None:  # in its refuge: waits (standoff rule)
                             continue
-                        a.age_steps = 0
-                        if a.aside:  # back at its goal after letting another pass
-                            a.done, a.aside = True, False
-                            a.pushed_by.clear()
-                            a.route, a.index = (a.cell,), 0
-                            self.last_arrival[a.agv_id] = (step + 1) * dt
-                            continue
-                        self.tasks_done += 1
-                        self._next_task(a, (step + 1) * dt)
+                        self._arrive(a, (step + 1) * dt)
                 # Continuous distance between prev and new positions.
                 c, nr, md = self._check_motion(prev, new, in_contact, in_near)
                 collisions += c

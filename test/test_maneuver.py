@@ -1,0 +1,172 @@
+"""Coordinated maneuvers (issue 7, part 3): joint plans for knots of AGVs, and their safe
+execution as an action dependency graph, checked against a plain step-by-step checker."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agv_fleet_manager.core import CellGraph
+from agv_fleet_manager.core.detours import DetourPlanner, DetourPolicy
+from agv_fleet_manager.core.maneuver import Maneuver, joint_plan, plan_is_valid, region
+from agv_fleet_manager.core.plant import load_movingai_map
+
+from .test_detours import GRID, corridor, one_shot
+
+
+def _setup(plant):
+    cells = CellGraph(plant, GRID.cell_length_m)
+    return cells, DetourPlanner(cells)
+
+
+def same_cell(c):  # separation of one cell: only the cell itself is taken
+    return [c]
+
+
+def check_plan(cells, paths, starts, goals):
+    """Independent checker: legal steps, one AGV per cell, no swaps, starts and goals."""
+    moves = cells.directed_moves
+    T = len(paths[0])
+    assert all(len(p) == T for p in paths)
+    assert [p[0] for p in paths] == list(starts)
+    assert [p[-1] for p in paths] == list(goals)
+    for t in range(T):
+        now = [p[t] for p in paths]
+        assert len(set(now)) == len(now), f"two AGVs in one cell at t={t}: {now}"
+        if t:
+            for i, p in enumerate(paths):
+                assert p[t] == p[t - 1] or (p[t - 1], p[t]) in moves, (i, t, p[t - 1], p[t])
+                for j, q in enumerate(paths):
+                    if i != j and p[t] != p[t - 1]:
+                        assert not (q[t - 1] == p[t] and q[t] == p[t - 1]), f"swap at t={t}"
+
+
+def test_head_on_pair_swaps_by_the_siding():
+    cells, dp = _setup(corridor(7, 3))
+    n = cells.node_cell
+    starts, goals = [n["c0"], n["c6"]], [n["c6"], n["c0"]]
+    inside = np.ones(cells.num_cells, dtype=bool)
+    paths = joint_plan(dp.successors, same_cell, inside, starts, goals, t_max=60)
+    assert paths is not None
+    check_plan(cells, paths, starts, goals)
+    assert any(n["s"] in p for p in paths)  # one of them waits in the siding
+    assert plan_is_valid(paths, same_cell, dp.successors)
+
+
+def test_region_is_a_wall_for_the_search():
+    cells, dp = _setup(corridor(7, 3))
+    n = cells.node_cell
+    inside = np.ones(cells.num_cells, dtype=bool)
+    inside[n["s"]] = False  # without the siding a head-on pair cannot pass
+    assert joint_plan(dp.successors, same_cell, inside, [n["c0"], n["c6"]],
+                      [n["c6"], n["c0"]], t_max=60, tries=20) is None
+    ball = region(dp.successors, [n["c3"]], 2, cells.num_cells)
+    assert {int(c) for c in np.flatnonzero(ball)} == {n[k] for k in ("c1", "c2", "c3", "c4",
+                                                                      "c5", "s")}
+
+
+def test_another_order_is_tried_when_the_first_fails():
+    # Dead-end corridor c0..c5 with a siding at c1: B (in the siding) must let A pass to the
+    # far end first; planning B first parks it at c4, in A's way.
+    cells, dp = _setup(corridor(6, 1))
+    n = cells.node_cell
+    starts, goals = [n["c0"], n["s"]], [n["c5"], n["c4"]]
+    inside = np.ones(cells.num_cells, dtype=bool)
+    assert joint_plan(dp.successors, same_cell, inside, starts, goals, t_max=40, tries=1,
+                      joint_expansions=0, first=[1]) is None
+    info = {}
+    paths = joint_plan(dp.successors, same_cell, inside, starts, goals, t_max=40, tries=10,
+                       joint_expansions=0, first=[1], info=info)
+    assert paths is not None and info["method"] == "prioritized" and info["tries"] > 1
+    check_plan(cells, paths, starts, goals)
+
+
+def test_bad_input_is_refused():
+    cells, dp = _setup(corridor(5, None))
+    inside = np.ones(cells.num_cells, dtype=bool)
+    with pytest.raises(ValueError, match="distinct"):
+        joint_plan(dp.successors, same_cell, inside, [0, 1], [2, 2], t_max=10)
+    with pytest.raises(ValueError, match="maneuver_radius"):
+        DetourPolicy(maneuver_radius=-1)
+
+
+GRID_MAP = """type octile
+height 7
+width 9
+map
+.........
+.@@.@@.@.
+.........
+.@@.@.@@.
+.........
+.@.@@.@@.
+.........
+"""
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_execution_with_random_delays_keeps_order_and_finishes(tmp_path, seed):
+    """Members that are held up at random (as the planner may hold them for a third AGV)
+    never meet and never deadlock: some member can always move until all are done."""
+    f = tmp_path / "grid.map"
+    f.write_text(GRID_MAP)
+    cells, dp = _setup(load_movingai_map(str(f)))
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(cells.num_cells, size=16, replace=False)
+    starts, goals = [int(c) for c in pick[:8]], [int(c) for c in pick[8:]]
+    inside = np.ones(cells.num_cells, dtype=bool)
+    paths = joint_plan(dp.successors, same_cell, inside, starts, goals, t_max=120, tries=50,
+                       seed=seed)
+    assert paths is not None, "8 AGVs on an open 9x7 grid: prioritized planning finds a plan"
+    check_plan(cells, paths, starts, goals)
+    m = Maneuver.from_plan(list(range(8)), paths, same_cell)
+    idx = [0] * 8
+    for _ in range(10 * len(paths[0]) + 10):
+        if m.finished(idx):
+            break
+        can = [i for i in range(8) if m.allowed(i, idx) > idx[i]]
+        assert can, f"no member may move at {idx}"
+        movers = [i for i in can if rng.random() < 0.5] or [can[0]]
+        before = [m.routes[i][idx[i]] for i in range(8)]
+        for i in movers:
+            idx[i] += 1
+        after = [m.routes[i][idx[i]] for i in range(8)]
+        assert len(set(after)) == 8, f"two members in one cell: {after}"
+        for i in movers:
+            for j in movers:
+                assert not (i != j and after[i] == before[j] and after[j] == before[i])
+    assert m.finished(idx)
+    assert [m.routes[i][-1] for i in range(8)] == goals
+
+
+def _only_maneuvers(**kw):
+    """A policy with every other detour rule off: what is resolved, the maneuver resolved."""
+    return DetourPolicy(neighbours=False, escapes=False, penalised=False, move_aside=False,
+                        yield_parked=False, wait_gain=0.0, **kw)
+
+
+KNOTS = {
+    # head-on in a corridor with a siding
+    "head-on": (corridor(7, 3), {"a": "c0", "b": "c6"}, {"a": "c6", "b": "c0"}),
+    # dead end with two goals: the one parked nearer the mouth has to come out first
+    "dead-end": (corridor(6, 1), {"a": "c0", "b": "c4"}, {"a": "c5", "b": "c4"}),
+}
+
+
+@pytest.mark.parametrize("knot", sorted(KNOTS))
+@pytest.mark.parametrize("on", [True, False], ids=["maneuvers", "none"])
+def test_maneuver_resolves_knots_in_the_simulator(knot, on, monkeypatch):
+    from agv_fleet_manager.sim.simulator import Simulator
+
+    monkeypatch.setattr(Simulator, "_resolve_standoffs", lambda self, occ: None)
+    plant, starts, goals = KNOTS[knot]
+    pol = _only_maneuvers(maneuver_after_steps=5 if on else 0)
+    sim, res = one_shot(plant, GRID, starts, goals, pol, duration=80.0)
+    assert res.collisions == 0 and res.near_misses == 0
+    assert res.validator_rejections == 0
+    reached = all(a.done for a in sim.agvs)
+    assert reached == on, [(a.agv_id, a.cell) for a in sim.agvs]
+    if on:
+        assert sim.maneuver_stats["finished"] >= 1
+        goal_cell = {k: sim.cells.node_cell[v] for k, v in goals.items()}
+        assert all(a.cell == goal_cell[a.agv_id] for a in sim.agvs)
