@@ -62,6 +62,16 @@ def _gave_out(records) -> dict:
     return out
 
 
+def _maneuvers(m: dict | None) -> str:
+    """"started (finished / aborted), search max" of a run's maneuver counts."""
+    if not m:
+        return "-"
+    if not m.get("started"):
+        return "0"
+    return (f"{m['started']} ({m['finished']} / {m['aborted']}), "
+            f"{m['search_s_max'] * 1000:.0f} ms")
+
+
 def _movingai(results: Path) -> list[str]:
     """Section "One-shot MovingAI runs" from movingai_*.json (benchmarks/movingai.py)."""
     runs = [(f.stem, json.loads(f.read_text())) for f in sorted(results.glob("movingai_*.json"))]
@@ -73,17 +83,21 @@ def _movingai(results: Path) -> list[str]:
          "Sum of costs and makespan in steps (an AGV's cost is the last time it came to rest "
          "at its goal), given only when every agent arrived. 'stalls' counts episodes of an "
          "AGV with a task not moving for 60 s; 'unresolved' those still stalled at the end. "
+         "'maneuvers' counts the coordinated maneuvers the deadlock rule started (finished "
+         "/ aborted in brackets) and the longest search for one; that search runs in the "
+         "simulator, outside the planner's cycle and its latency. "
          "The map files are not in the repository (MovingAI benchmark data; pass their paths).",
          "", "| run | map | agents | backend | detours | seed | reached | sum of costs | "
-         "makespan | collisions | stalls | unresolved | p50 / p99 ms | wall s |",
-         "|---|---|--:|---|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|"]
+         "makespan | collisions | stalls | unresolved | maneuvers | p50 / p99 ms | wall s |",
+         "|---|---|--:|---|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|"]
     for name, r in runs:
         lat = r.get("latency_ms", {})
         L.append(f"| {name} | {r['map']} | {r['agents']} | `{r['backend']}` | "
                  f"{'on' if r['detours'] else 'off'} | {r.get('seed', '')} | "
                  f"{r['success']}/{r['agents']} | {r['sum_of_costs'] or '-'} | "
                  f"{r['makespan'] or '-'} | {r['collisions']} | {r['stall_episodes']} | "
-                 f"{r['unresolved_deadlocks']} | {lat.get('p50', 0):.1f} / "
+                 f"{r['unresolved_deadlocks']} | {_maneuvers(r.get('maneuvers'))} | "
+                 f"{lat.get('p50', 0):.1f} / "
                  f"{lat.get('p99', 0):.1f} | {r['wall_s']:.0f} |")
     cmds = [r["command"] for _, r in runs if r.get("command")]
     L += [""] + [f"- command: `.venv/bin/python {c}`" for c in cmds] + [""]

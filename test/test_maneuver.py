@@ -81,6 +81,25 @@ def test_another_order_is_tried_when_the_first_fails():
     check_plan(cells, paths, starts, goals)
 
 
+def test_backing_out_of_a_dead_end_needs_the_joint_search():
+    # Dead end c0..c5 with a siding at c1: A (at c3, for c5) is in front of B, parked at c4.
+    # A has to back out past the siding so that B can get out of its way and come back: no
+    # order of prioritized planning does that (each AGV only ever heads for its goal).
+    cells, dp = _setup(corridor(6, 1))
+    n = cells.node_cell
+    starts, goals = [n["c3"], n["c4"]], [n["c5"], n["c4"]]
+    inside = np.ones(cells.num_cells, dtype=bool)
+    assert joint_plan(dp.successors, same_cell, inside, starts, goals, t_max=40, tries=30,
+                      joint_expansions=0) is None
+    info = {}
+    paths = joint_plan(dp.successors, same_cell, inside, starts, goals, t_max=40, info=info)
+    assert paths is not None and info["method"] == "joint"
+    check_plan(cells, paths, starts, goals)
+    d = dp.tree(n["c5"])[0]
+    assert max(d[c] for c in paths[0]) >= d[n["c1"]]  # A backs out as far as the siding
+    assert n["s"] in paths[0] or n["s"] in paths[1]
+
+
 def test_bad_input_is_refused():
     cells, dp = _setup(corridor(5, None))
     inside = np.ones(cells.num_cells, dtype=bool)
@@ -170,3 +189,38 @@ def test_maneuver_resolves_knots_in_the_simulator(knot, on, monkeypatch):
         assert sim.maneuver_stats["finished"] >= 1
         goal_cell = {k: sim.cells.node_cell[v] for k, v in goals.items()}
         assert all(a.cell == goal_cell[a.agv_id] for a in sim.agvs)
+
+
+def test_an_agv_pushed_out_of_its_goal_again_and_again_counts_the_time_away():
+    from agv_fleet_manager.control.factory import make_controller
+    from agv_fleet_manager.sim.simulator import OneShot, Simulator
+
+    plant = corridor(5, None)
+    cells = CellGraph(plant, GRID.cell_length_m)
+    sim = Simulator(plant, cells, GRID, make_controller("greedy", plant, cells, GRID),
+                    starts={"a": "c2"}, tasks=OneShot({"a": "c2"}),
+                    detours=DetourPolicy(maneuver_after_steps=10))
+    a = sim.agvs[0]
+    n = cells.node_cell
+    assert a.done
+
+    def away(k):
+        a.done, a.aside, a.route, a.index = False, True, (n["c1"], n["c2"]), 0
+        for _ in range(k):
+            sim._track_progress()
+
+    def home(k):
+        a.done, a.aside, a.route, a.index = True, False, (n["c2"],), 0
+        for _ in range(k):
+            sim._track_progress()
+
+    home(1)
+    away(4)
+    assert a.stale_steps == 4
+    home(3)  # back for a moment only
+    away(4)
+    assert a.stale_steps == 8
+    home(10)  # stayed home: the count starts again
+    assert a.stale_steps == 0
+    away(2)
+    assert a.stale_steps == 2

@@ -38,6 +38,10 @@ break the standoff:
   way home does not cross the other's goal, waiting there until the other's path no longer
   crosses its own (or a timeout), then resuming. The simulator applies it
   (``Simulator(detours=...)``).
+* **Coordinated maneuvers** (:mod:`.maneuver`, last resort): knots that the pairwise rule
+  keeps undoing (several AGVs whose goals share a one-lane aisle, pushing each other out by
+  turns) end when an AGV has come no nearer its goal for ``maneuver_after_steps``: the AGVs
+  around it get one joint plan, which the planner then executes.
 
 All of it is opt-in: without detours the snapshots carry none and the route problem is the
 paper's (bit-identical).
@@ -88,11 +92,13 @@ class DetourPolicy:
             charges for cells of standing AGVs) until it has waited this many steps; 0
             turns the rule off.
         maneuver_after_steps: an AGV with a task that has come no nearer its goal (its own
-            goal, also while giving way or back from moving aside) for this many steps starts
-            a coordinated maneuver (:mod:`.maneuver`) with the AGVs around it; 0 turns it off.
+            goal, also while giving way) for this many steps starts a coordinated maneuver
+            (:mod:`.maneuver`) with the AGVs around it; for an AGV pushed out of its goal
+            the steps away count, summed over the times it is pushed out until it stays home
+            as long. 0 turns it off.
         maneuver_radius: the maneuver's region: cells within this many moves of the stuck
-            AGVs' shortest ways home.
-        maneuver_max_agents: at most this many AGVs in one maneuver (the region shrinks).
+            AGVs' shortest ways home (if no plan is found there, twice as many).
+        maneuver_max_agents: at most this many AGVs in one maneuver.
         maneuver_tries: orders of prioritized planning tried before giving up for now.
     """
 
@@ -114,9 +120,9 @@ class DetourPolicy:
     rerank_steps: int = 50
     returning_parked_priority: bool = True
     keep_pusher_steps: int = 30
-    maneuver_after_steps: int = 60
+    maneuver_after_steps: int = 120
     maneuver_radius: int = 6
-    maneuver_max_agents: int = 12
+    maneuver_max_agents: int = 24
     maneuver_tries: int = 30
 
     def __post_init__(self):

@@ -221,7 +221,7 @@ def _joint_astar(successors, dist: _Distances, ball, starts, goals, moving: list
 
 
 def joint_plan(successors, ball, inside: np.ndarray, starts: list[int], goals: list[int],
-               t_max: int, tries: int = 30, joint_expansions: int = 50_000, budget_s: float = 2.0,
+               t_max: int, tries: int = 30, joint_expansions: int = 20_000, budget_s: float = 10.0,
                seed: int = 0, first: list[int] | None = None,
                info: dict | None = None) -> list[list[int]] | None:
     """Timed paths (equal length, one cell per step) taking each AGV from ``starts[i]`` to
@@ -235,8 +235,9 @@ def joint_plan(successors, ball, inside: np.ndarray, starts: list[int], goals: l
     off, leaves the other no time to reach the siding between them; waiting first, it does).
     Then, for knots where every order fails (an AGV has to back out of a dead end before
     another can come out), A* over the joint positions of the AGVs that have to move (at most
-    ``joint_expansions`` expansions), and if that fails of all of them. Both stop after
-    ``budget_s`` seconds of wall time. ``info`` gets the method that found it.
+    ``joint_expansions`` expansions), and if that fails of all of them. The counts bound the
+    work (so that a run gives the same plans on any machine); ``budget_s`` seconds of wall
+    time is only a backstop. ``info`` gets the method that found it.
     """
     n = len(starts)
     if len(set(goals)) != n or len(set(starts)) != n:

@@ -55,6 +55,7 @@ class AgvRun:
     home_best: float = math.inf  # least distance to its own goal since it last had a new one
     home_goal: int = -1
     stale_steps: int = 0  # steps since then that it came no nearer (maneuver trigger)
+    parked_steps: int = 0  # steps at its goal since it last came back there
     maneuver: Maneuver | None = None  # taking part in a coordinated maneuver
     maneuver_slot: int = -1  # its index among the maneuver's members
     maneuver_home: int = -1  # the cell it heads for once the maneuver is over
@@ -350,17 +351,25 @@ class Simulator:
         return pol.priority(pol.wait_cap, 1.0) + 1.0
 
     def _track_progress(self) -> None:
-        """Steps each AGV with a task has come no nearer its own goal (the maneuver trigger)."""
+        """Steps each AGV with a task has come no nearer its own goal (the maneuver trigger);
+        for one that had reached it and was pushed out: steps away from it, summed over the
+        times it was pushed out until it stays home for as long."""
         dp, E = self.detour_planner, self.config.execute_steps
         for a in self.agvs:
             if a.loop or a.maneuver is not None:
                 continue
             home = self._home(a)
             if a.done:
-                a.home_goal, a.home_best, a.stale_steps = home, 0.0, 0
+                # Back home: the count starts again only once it has stayed (an AGV pushed out
+                # of its goal again and again, by turns, is in a livelock).
+                a.home_goal, a.home_best = home, 0.0
+                a.parked_steps += E
+                if a.parked_steps >= self.detours.maneuver_after_steps:
+                    a.stale_steps = 0
                 continue
+            a.parked_steps = 0
             if home != a.home_goal:
-                a.home_goal, a.home_best = home, math.inf
+                a.home_goal, a.home_best, a.stale_steps = home, math.inf, 0
             d = dp.distance(a.cell, home)
             if d < a.home_best:
                 a.home_best, a.stale_steps = d, 0
@@ -398,69 +407,81 @@ class Simulator:
                 self._start_maneuver(i, stuck)
 
     def _start_maneuver(self, i: int, stuck: list[int]) -> None:
-        """Plan a coordinated maneuver for stuck AGV ``i`` and everyone near its way home."""
-        pol, dp, agvs = self.detours, self.detour_planner, self.agvs
-        n_cells = self.cells.num_cells
-        mask = members = None
-        knot = {i}
-        for radius in range(pol.maneuver_radius, 0, -2):
-            knot = {i}
-            seeds = set(dp.shortest(agvs[i].cell, self._home(agvs[i])))
-            mask = region(dp.successors, seeds, radius, n_cells)
-            for k in stuck:  # other stuck AGVs in the region bring their ways home
-                if k not in knot and mask[agvs[k].cell] and agvs[k].maneuver is None:
-                    knot.add(k)
-                    seeds.update(dp.shortest(agvs[k].cell, self._home(agvs[k])))
-            if len(knot) > 1:
-                mask = region(dp.successors, seeds, radius, n_cells)
-            members = [k for k, b in enumerate(agvs) if mask[b.cell]]
-            if len(members) <= pol.maneuver_max_agents:
+        """Plan a coordinated maneuver for stuck AGV ``i`` and everyone near its way home: in
+        the region of ``maneuver_radius`` first, then of twice that (going round a shelf
+        block takes room)."""
+        pol, agvs = self.detours, self.agvs
+        st = self.maneuver_stats
+        knot: set[int] = {i}
+        reason = "no_plan"
+        for radius in (pol.maneuver_radius, 2 * pol.maneuver_radius):
+            knot, mask, members = self._maneuver_region(i, stuck, radius)
+            if len(members) > pol.maneuver_max_agents:
+                reason = "crowded"
                 break
-        else:
-            members = None
+            if any(agvs[k].loop or agvs[k].maneuver is not None for k in members):
+                reason = "busy"
+                break
+            targets = self._maneuver_targets(members, knot, mask)
+            if targets is None:
+                break
+            t0 = time.perf_counter()
+            paths = joint_plan(self.detour_planner.successors, self._ball(), mask,
+                               [agvs[k].cell for k in members], targets,
+                               t_max=min(400, 2 * int(mask.sum()) + 20),
+                               tries=pol.maneuver_tries, seed=self._maneuver_seed,
+                               first=[s for s, k in enumerate(members) if k in knot])
+            dt = time.perf_counter() - t0
+            self._maneuver_seed += 1
+            st["search_s_total"] += dt
+            st["search_s_max"] = max(st["search_s_max"], dt)
+            if paths is not None:
+                self._begin_maneuver(members, paths, dt)
+                return
+        st[reason] = st.get(reason, 0) + 1
+        for k in knot:  # try again after as long again
+            agvs[k].stale_steps = 0
 
-        def give_up(reason):
-            self.maneuver_stats[reason] = self.maneuver_stats.get(reason, 0) + 1
-            for k in knot:  # try again after as long again
-                agvs[k].stale_steps = 0
+    def _maneuver_region(self, i: int, stuck: list[int], radius: int):
+        """(the stuck AGVs in it, the region's cell mask, every AGV in it) around AGV ``i``'s
+        way home, grown by the ways home of the other stuck AGVs it takes in."""
+        dp, agvs = self.detour_planner, self.agvs
+        knot = {i}
+        seeds = set(dp.shortest(agvs[i].cell, self._home(agvs[i])))
+        mask = region(dp.successors, seeds, radius, self.cells.num_cells)
+        for k in stuck:
+            if k not in knot and mask[agvs[k].cell] and agvs[k].maneuver is None:
+                knot.add(k)
+                seeds.update(dp.shortest(agvs[k].cell, self._home(agvs[k])))
+        if len(knot) > 1:
+            mask = region(dp.successors, seeds, radius, self.cells.num_cells)
+        return knot, mask, [k for k, b in enumerate(agvs) if mask[b.cell]]
 
-        if members is None:
-            return give_up("crowded")
-        if any(agvs[k].loop or agvs[k].maneuver is not None for k in members):
-            return give_up("busy")
+    def _maneuver_targets(self, members, knot, mask) -> list[int] | None:
+        """Where each member ends the maneuver: the stuck ones at their goals, the others
+        at their goals if in the region, else where they are (parked ones too)."""
+        agvs = self.agvs
         targets = {}
         for k in members:
             b = agvs[k]
             home = self._home(b)
-            if b.done or (k not in knot and not mask[home]):
-                targets[k] = b.cell
-            else:
-                targets[k] = home
+            targets[k] = b.cell if b.done or (k not in knot and not mask[home]) else home
         taken: dict[int, int] = {}
         for k in sorted(members, key=lambda k: (k not in knot, not agvs[k].done, k)):
             t = targets[k]
             if t in taken:  # a goal shared with another AGV: this one stays where it is
                 t = targets[k] = agvs[k].cell
             if t in taken:
-                return give_up("no_plan")
+                return None
             taken[t] = k
-        t0 = time.perf_counter()
-        paths = joint_plan(dp.successors, self._ball(), mask,
-                           [agvs[k].cell for k in members], [targets[k] for k in members],
-                           t_max=min(400, 2 * int(mask.sum()) + 20), tries=pol.maneuver_tries,
-                           seed=self._maneuver_seed,
-                           first=[s for s, k in enumerate(members) if k in knot])
-        dt = time.perf_counter() - t0
-        self._maneuver_seed += 1
-        st = self.maneuver_stats
-        st["search_s_total"] += dt
-        st["search_s_max"] = max(st["search_s_max"], dt)
-        if paths is None:
-            return give_up("no_plan")
+        return [targets[k] for k in members]
+
+    def _begin_maneuver(self, members: list[int], paths, search_s: float) -> None:
+        agvs = self.agvs
         m = Maneuver.from_plan(members, paths, self._ball())
-        m.search_s = dt
+        m.search_s = search_s
         m.info["limit"] = 2 * m.plan_steps + 4 * self.lookahead
-        m.info["parked"] = [agvs[k].done for k in members]
+        st = self.maneuver_stats
         st["started"] += 1
         st["agents"] += len(members)
         self.maneuvers.append(m)
