@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agv_fleet_manager.core import CellGraph
+from agv_fleet_manager.core import CellGraph, PlanningConfig
 from agv_fleet_manager.core.detours import DetourPlanner, DetourPolicy
 from agv_fleet_manager.core.maneuver import Maneuver, joint_plan, plan_is_valid, region
 from agv_fleet_manager.core.plant import load_movingai_map
@@ -139,6 +139,7 @@ def test_execution_with_random_delays_keeps_order_and_finishes(tmp_path, seed):
     assert paths is not None, "8 AGVs on an open 9x7 grid: prioritized planning finds a plan"
     check_plan(cells, paths, starts, goals)
     m = Maneuver.from_plan(list(range(8)), paths, same_cell)
+    assert m.deadlock_free()
     idx = [0] * 8
     for _ in range(10 * len(paths[0]) + 10):
         if m.finished(idx):
@@ -158,6 +159,48 @@ def test_execution_with_random_delays_keeps_order_and_finishes(tmp_path, seed):
     assert [m.routes[i][-1] for i in range(8)] == goals
 
 
+SQUARE = """type octile
+height 2
+width 2
+map
+..
+..
+"""
+
+
+@pytest.mark.parametrize("case", ["ring", "diagonal"])
+def test_no_plan_whose_dependencies_form_a_cycle(tmp_path, case):
+    """A ring of AGVs moving up one place at once, or two crossing diagonally at a
+    separation of two cells, is a valid plan, but executed as a dependency graph each waits
+    for the other to move first; prioritized planning must not return it."""
+    f = tmp_path / "square.map"
+    f.write_text(SQUARE)
+    cells, dp = _setup(load_movingai_map(str(f)))
+    at = {tuple(int(v) for v in cells.xy[c]): c for c in range(cells.num_cells)}
+    a, b, c, d = at[(0, 0)], at[(1, 0)], at[(1, 1)], at[(0, 1)]
+    if case == "ring":
+        ball, starts, goals = same_cell, [a, b, c, d], [b, c, d, a]
+    else:
+        bptr, bidx = cells.balls(1)
+
+        def ball(x):
+            return [int(y) for y in bidx[bptr[x] : bptr[x + 1]]]
+
+        starts, goals = [a, c], [b, d]
+    inside = np.ones(cells.num_cells, dtype=bool)
+    paths = joint_plan(dp.successors, ball, inside, starts, goals, t_max=20, tries=30,
+                       joint_expansions=0)
+    if paths is not None:
+        assert plan_is_valid(paths, ball, dp.successors)
+        assert Maneuver.from_plan(list(range(len(starts))), paths, ball).deadlock_free()
+    # a plan in which they all move at once is refused by the dependency check itself
+    if case == "ring":
+        m = Maneuver.from_plan([0, 1, 2, 3], [[a, b], [b, c], [c, d], [d, a]], ball)
+    else:
+        m = Maneuver.from_plan([0, 1], [[a, b], [c, d]], ball)
+    assert not m.deadlock_free()
+
+
 def _only_maneuvers(**kw):
     """A policy with every other detour rule off: what is resolved, the maneuver resolved."""
     return DetourPolicy(neighbours=False, escapes=False, penalised=False, move_aside=False,
@@ -172,23 +215,47 @@ KNOTS = {
 }
 
 
-@pytest.mark.parametrize("knot", sorted(KNOTS))
+PAPER_CELLS = PlanningConfig(merge_zones=False)  # 0.5 m cells, 1.5 m safety distance
+
+
+@pytest.mark.parametrize("knot,cfg", [("head-on", GRID), ("dead-end", GRID),
+                                      ("head-on-paper-cells", PAPER_CELLS)])
 @pytest.mark.parametrize("on", [True, False], ids=["maneuvers", "none"])
-def test_maneuver_resolves_knots_in_the_simulator(knot, on, monkeypatch):
+def test_maneuver_resolves_knots_in_the_simulator(knot, cfg, on, monkeypatch):
     from agv_fleet_manager.sim.simulator import Simulator
 
     monkeypatch.setattr(Simulator, "_resolve_standoffs", lambda self, occ: None)
-    plant, starts, goals = KNOTS[knot]
+    if knot == "head-on-paper-cells":  # a siding long enough for an AGV and its separation
+        plant, starts, goals = corridor(7, 3, side_len=2.0), *KNOTS["head-on"][1:]
+    else:
+        plant, starts, goals = KNOTS[knot]
     pol = _only_maneuvers(maneuver_after_steps=5 if on else 0)
-    sim, res = one_shot(plant, GRID, starts, goals, pol, duration=80.0)
+    cells = CellGraph(plant, cfg.cell_length_m)
+    from agv_fleet_manager.control.factory import make_controller
+    from agv_fleet_manager.sim.simulator import OneShot
+
+    sim = Simulator(plant, cells, cfg, make_controller("highs+split", plant, cells, cfg),
+                    deadlock_timeout_s=30.0, starts=starts, tasks=OneShot(goals), detours=pol)
+    trace = []
+    res = sim.run(80.0, progress=lambda t: trace.append({a.agv_id: a.cell for a in sim.agvs}),
+                  until=lambda: all(a.done for a in sim.agvs))
     assert res.collisions == 0 and res.near_misses == 0
     assert res.validator_rejections == 0
     reached = all(a.done for a in sim.agvs)
     assert reached == on, [(a.agv_id, a.cell) for a in sim.agvs]
     if on:
         assert sim.maneuver_stats["finished"] >= 1
-        goal_cell = {k: sim.cells.node_cell[v] for k, v in goals.items()}
+        goal_cell = {k: cells.node_cell[v] for k, v in goals.items()}
         assert all(a.cell == goal_cell[a.agv_id] for a in sim.agvs)
+        # Arrival times as the trace shows them: the last time each came to rest at its
+        # goal (not when the maneuver as a whole ended).
+        dt = cfg.dt_s * cfg.execute_steps
+        for aid, g in goal_cell.items():
+            k = len(trace)
+            while k > 0 and trace[k - 1][aid] == g:
+                k -= 1
+            # trace[k] is after cycle k + 1: it came to rest during that cycle
+            assert k * dt < sim.last_arrival[aid] <= (k + 1) * dt + 1e-9, aid
 
 
 def test_an_agv_pushed_out_of_its_goal_again_and_again_counts_the_time_away():

@@ -77,13 +77,25 @@ class _Reservations:
             self.forever[c] = min(self.forever.get(c, end), end)
 
     def free(self, t: int, u: int, v: int) -> bool:
-        """May an AGV move ``u -> v`` between ``t`` and ``t + 1`` (``u == v``: wait)?"""
+        """May an AGV move ``u -> v`` between ``t`` and ``t + 1`` (``u == v``: wait)?
+
+        Not into a cell near one taken then, and not out of a cell that one planned before
+        enters (or comes near) in that same step: executed as a dependency graph, each of
+        the two would wait for the other to move first (a ring of AGVs moving up one place
+        at once, or two crossing diagonally at a separation of more than one cell)."""
         if v in self.at.get(t + 1, ()):
             return False
         f = self.forever.get(v)
         if f is not None and t + 1 >= f:
             return False
-        return u == v or (t, v, u) not in self.moves  # no swap
+        if u == v:
+            return True
+        return u not in self.at.get(t + 1, ()) and (t, v, u) not in self.moves  # no swap
+
+    @property
+    def horizon(self) -> int:
+        """Last time anything is reserved: after it, time no longer matters."""
+        return max(self.at, default=0)
 
     def last_use(self, c: int) -> int:
         """Last time ``c`` is blocked by a path (−1 if never): an AGV may stop there only
@@ -95,7 +107,7 @@ class _Reservations:
         return last
 
 
-class _Distances:
+class RegionDistances:
     """Distance to a goal inside the region, per goal (backwards breadth-first search)."""
 
     def __init__(self, successors, inside: np.ndarray):
@@ -124,40 +136,47 @@ class _Distances:
         return h
 
 
-def _space_time_astar(successors, dist: _Distances, start: int, goal: int, rules, t_max: int,
-                      delay: int = 0) -> list[int] | None:
+def _space_time_astar(successors, dist: RegionDistances, start: int, goal: int,
+                      rules: _Reservations, t_max: int, delay: int = 0,
+                      max_pops: int = 100_000) -> list[int] | None:
     """Shortest timed path (one cell per step, waiting allowed) from ``start`` to ``goal`` that
-    stays inside the region and keeps ``rules`` (reservations or constraints), ending at
-    ``goal`` after every use of it, and waiting at ``start`` for the first ``delay`` steps."""
+    stays inside the region and keeps ``rules``, ending at ``goal`` after every use of it,
+    and waiting at ``start`` for the first ``delay`` steps. Past the last reservation, time
+    no longer matters: states there are one per cell (so an unreachable goal costs cells x
+    that time, not cells x ``t_max``); at most ``max_pops`` states are expanded."""
     inside = dist.inside
     h = dist(goal)
     if start not in h or rules.forever.get(goal) is not None:
         return None  # unreachable, or someone planned before ends on (or next to) this goal
     earliest = rules.last_use(goal) + 1
+    cap = max(rules.horizon, delay, earliest) + 1  # times from here on are all alike
     heap = [(h[start], 0, start)]
     parent: dict[tuple[int, int], tuple[int, int] | None] = {(start, 0): None}
-    while heap:
+    for _ in range(max_pops):
+        if not heap:
+            return None
         _, t, u = heapq.heappop(heap)
         if u == goal and t >= earliest:
             out = []
-            key: tuple[int, int] | None = (u, t)
+            key: tuple[int, int] | None = (u, min(t, cap))
             while key is not None:
                 out.append(key[0])
                 key = parent[key]
             return out[::-1]
         if t >= t_max:
             continue
+        here, nxt = (u, min(t, cap)), min(t + 1, cap)
         for v in (u, *(int(x) for x in successors(u))) if t >= delay else (u,):
-            if not inside[v] or v not in h or (v, t + 1) in parent:
+            if not inside[v] or v not in h or (v, nxt) in parent:
                 continue
             if not rules.free(t, u, v):
                 continue
-            parent[(v, t + 1)] = (u, t)
+            parent[(v, nxt)] = here
             heapq.heappush(heap, (t + 1 + h[v], t + 1, v))
     return None
 
 
-def _joint_astar(successors, dist: _Distances, ball, starts, goals, moving: list[int],
+def _joint_astar(successors, dist: RegionDistances, ball, starts, goals, moving: list[int],
                  max_expansions: int, deadline: float, weight: float = 1.5
                  ) -> list[list[int]] | None:
     """Weighted A* over the joint positions of the AGVs in ``moving`` (the others stand
@@ -223,7 +242,8 @@ def _joint_astar(successors, dist: _Distances, ball, starts, goals, moving: list
 def joint_plan(successors, ball, inside: np.ndarray, starts: list[int], goals: list[int],
                t_max: int, tries: int = 30, joint_expansions: int = 20_000, budget_s: float = 10.0,
                seed: int = 0, first: list[int] | None = None,
-               info: dict | None = None) -> list[list[int]] | None:
+               info: dict | None = None, dist: RegionDistances | None = None
+               ) -> list[list[int]] | None:
     """Timed paths (equal length, one cell per step) taking each AGV from ``starts[i]`` to
     ``goals[i]`` inside the region without two AGVs within the separation (``ball``) at the
     same time and without swaps; None if none was found.
@@ -237,7 +257,8 @@ def joint_plan(successors, ball, inside: np.ndarray, starts: list[int], goals: l
     another can come out), A* over the joint positions of the AGVs that have to move (at most
     ``joint_expansions`` expansions), and if that fails of all of them. The counts bound the
     work (so that a run gives the same plans on any machine); ``budget_s`` seconds of wall
-    time is only a backstop. ``info`` gets the method that found it.
+    time is only a backstop. ``info`` gets the method that found it; ``dist`` may pass the
+    region's :class:`RegionDistances` if the caller has them already.
     """
     n = len(starts)
     if len(set(goals)) != n or len(set(starts)) != n:
@@ -246,7 +267,7 @@ def joint_plan(successors, ball, inside: np.ndarray, starts: list[int], goals: l
     t0 = time.perf_counter()
     head = [i for i in (first or []) if 0 <= i < n]
     first_order = head + [i for i in range(n) if i not in head]
-    dist = _Distances(successors, inside)
+    dist = dist if dist is not None else RegionDistances(successors, inside)
     info = {} if info is None else info
     for attempt in range(max(1, tries)):
         if attempt and time.perf_counter() - t0 > budget_s:
@@ -375,3 +396,15 @@ class Maneuver:
 
     def finished(self, idx: list[int]) -> bool:
         return all(idx[i] == len(r) - 1 for i, r in enumerate(self.routes))
+
+    def deadlock_free(self) -> bool:
+        """True if the dependencies have no cycle: then whatever the delays, some member can
+        always move until all are done. Checked by executing it with every member moving
+        whenever it may (a member in a cycle could never move)."""
+        idx = [0] * len(self.routes)
+        while not self.finished(idx):
+            step = [self.allowed(i, idx) > idx[i] for i in range(len(idx))]
+            if not any(step):
+                return False
+            idx = [k + 1 if s else k for k, s in zip(idx, step)]
+        return True

@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 
 from ..core.cells import CellGraph
 from ..core.detours import DetourPlanner, DetourPolicy, refuge_path, standoffs, waits_for
-from ..core.maneuver import Maneuver, joint_plan, region
+from ..core.maneuver import Maneuver, RegionDistances, joint_plan, region
 from ..core.plant import Plant
 from ..core.routes import RouteDatabase
 from ..core.types import AgvSnapshot, FleetSnapshot, PlanningConfig
@@ -59,6 +59,8 @@ class AgvRun:
     maneuver: Maneuver | None = None  # taking part in a coordinated maneuver
     maneuver_slot: int = -1  # its index among the maneuver's members
     maneuver_home: int = -1  # the cell it heads for once the maneuver is over
+    maneuver_parked: bool = False  # was parked at its goal when the maneuver began
+    maneuver_arrived: float | None = None  # when it came to rest at its goal in the maneuver
 
     @property
     def cell(self) -> int:
@@ -248,6 +250,7 @@ class Simulator:
             a.route, a.index = (a.cell,), 0
             self.last_arrival[a.agv_id] = time_s
             return
+        a.stale_steps = a.parked_steps = 0  # a fresh start for the next task (or parking)
         self.tasks_done += 1
         self._next_task(a, time_s)
 
@@ -377,17 +380,19 @@ class Simulator:
                 a.stale_steps += E
 
     def _ball(self):
-        """cell -> cells within the separation (a maneuver's conflict test)."""
-        bptr, bidx = self.cells.balls(self.config.min_separation_cells - 1)
-        cache: dict[int, list[int]] = {}
+        """cell -> cells within the separation (a maneuver's conflict test); one per run."""
+        if getattr(self, "_ball_fn", None) is None:
+            bptr, bidx = self.cells.balls(self.config.min_separation_cells - 1)
+            cache: dict[int, list[int]] = {}
 
-        def ball(c):
-            hit = cache.get(c)
-            if hit is None:
-                hit = cache[c] = [int(x) for x in bidx[bptr[c] : bptr[c + 1]]]
-            return hit
+            def ball(c):
+                hit = cache.get(c)
+                if hit is None:
+                    hit = cache[c] = [int(x) for x in bidx[bptr[c] : bptr[c + 1]]]
+                return hit
 
-        return ball
+            self._ball_fn = ball
+        return self._ball_fn
 
     def _update_maneuvers(self, time_s: float) -> None:
         """End maneuvers that are done (or overdue), then start one for each knot of AGVs
@@ -436,8 +441,10 @@ class Simulator:
             st["search_s_total"] += dt
             st["search_s_max"] = max(st["search_s_max"], dt)
             if paths is not None:
-                self._begin_maneuver(members, paths, dt)
-                return
+                m = Maneuver.from_plan(members, paths, self._ball())
+                if m.deadlock_free():  # else its members would wait for each other
+                    self._begin_maneuver(m, dt)
+                    return
         st[reason] = st.get(reason, 0) + 1
         for k in knot:  # try again after as long again
             agvs[k].stale_steps = 0
@@ -455,17 +462,29 @@ class Simulator:
                 seeds.update(dp.shortest(agvs[k].cell, self._home(agvs[k])))
         if len(knot) > 1:
             mask = region(dp.successors, seeds, radius, self.cells.num_cells)
-        return knot, mask, [k for k, b in enumerate(agvs) if mask[b.cell]]
+        members = [k for k, b in enumerate(agvs) if mask[b.cell]]
+        ball = self._ball()
+        if len(ball(int(agvs[i].cell))) > 1:
+            # Separation of more than one cell: cells near an AGV outside the region are not
+            # free for the maneuver (the planner would hold a member there).
+            inner = set(members)
+            for k, b in enumerate(agvs):
+                if k not in inner:
+                    for c in ball(int(b.cell)):
+                        mask[c] = False
+        return knot, mask, members
 
     def _maneuver_targets(self, members, knot, mask) -> list[int] | None:
-        """Where each member ends the maneuver: the stuck ones at their goals, the others
-        at their goals if in the region, else where they are (parked ones too)."""
+        """Where each member ends the maneuver: at its goal if it can get there inside the
+        region, else (and if parked) where it is; the stuck ones choose first."""
         agvs = self.agvs
+        dist = RegionDistances(self.detour_planner.successors, mask)
         targets = {}
         for k in members:
             b = agvs[k]
             home = self._home(b)
-            targets[k] = b.cell if b.done or (k not in knot and not mask[home]) else home
+            reach = bool(mask[home]) and b.cell in dist(home)  # within the region
+            targets[k] = home if reach and not b.done else b.cell
         taken: dict[int, int] = {}
         for k in sorted(members, key=lambda k: (k not in knot, not agvs[k].done, k)):
             t = targets[k]
@@ -476,9 +495,8 @@ class Simulator:
             taken[t] = k
         return [targets[k] for k in members]
 
-    def _begin_maneuver(self, members: list[int], paths, search_s: float) -> None:
-        agvs = self.agvs
-        m = Maneuver.from_plan(members, paths, self._ball())
+    def _begin_maneuver(self, m: Maneuver, search_s: float) -> None:
+        agvs, members = self.agvs, m.agents
         m.search_s = search_s
         m.info["limit"] = 2 * m.plan_steps + 4 * self.lookahead
         st = self.maneuver_stats
@@ -491,6 +509,7 @@ class Simulator:
             b.yield_to, b.yield_steps, b.pen = None, 0, None
             b.route, b.index = m.routes[slot], 0
             b.maneuver, b.maneuver_slot = m, slot
+            b.maneuver_parked, b.maneuver_arrived = b.done, None
             if b.done and len(m.routes[slot]) > 1:
                 b.done, b.aside = False, True  # moves off its goal and comes back
 
@@ -504,12 +523,14 @@ class Simulator:
             home = a.maneuver_home
             a.maneuver, a.maneuver_slot = None, -1
             a.home_goal, a.home_best, a.stale_steps = home, dp.distance(a.cell, home), 0
-            if a.done:  # parked and never moved
+            if a.done or (a.maneuver_parked and a.index == 0):  # parked and never moved
+                a.done, a.aside = True, False
                 a.route, a.index = (a.cell,), 0
                 continue
             a.route, a.index = dp.shortest(a.cell, home), 0
             if a.cell == home:
-                self._arrive(a, time_s)
+                self._arrive(a, a.maneuver_arrived if a.maneuver_arrived is not None
+                             else time_s)
 
     def _waiting(self, a: AgvRun) -> bool:
         """Stands still for ``stuck_steps``, or (``livelock_steps``) gets no nearer its goal."""
@@ -680,7 +701,12 @@ class Simulator:
                 busy_steps += int(busy.sum())
                 busy_agv += busy
                 for a in self.agvs:
-                    if not a.loop and not a.done and a.maneuver is None and (
+                    if a.maneuver is not None:
+                        at_end = a.index == len(a.route) - 1 and a.cell == a.maneuver_home
+                        if at_end and a.maneuver_arrived is None:
+                            a.maneuver_arrived = (step + 1) * dt  # there, and stays
+                        continue
+                    if not a.loop and not a.done and (
                         a.index == len(a.route) - 1
                         # a detour may pass through its goal: there is there
                         or (self.detours is not None and a.route[a.index] == a.route[-1])
