@@ -6,12 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from agv_fleet_manager.control.factory import make_controller
 from agv_fleet_manager.core import CellGraph, PlanningConfig
 from agv_fleet_manager.core.detours import DetourPlanner, DetourPolicy
 from agv_fleet_manager.core.maneuver import Maneuver, joint_plan, plan_is_valid, region
 from agv_fleet_manager.core.plant import load_movingai_map
+from agv_fleet_manager.sim.simulator import OneShot, Simulator
 
-from .test_detours import GRID, corridor, one_shot
+from .test_detours import GRID, corridor
 
 
 def _setup(plant):
@@ -222,8 +224,6 @@ PAPER_CELLS = PlanningConfig(merge_zones=False)  # 0.5 m cells, 1.5 m safety dis
                                       ("head-on-paper-cells", PAPER_CELLS)])
 @pytest.mark.parametrize("on", [True, False], ids=["maneuvers", "none"])
 def test_maneuver_resolves_knots_in_the_simulator(knot, cfg, on, monkeypatch):
-    from agv_fleet_manager.sim.simulator import Simulator
-
     monkeypatch.setattr(Simulator, "_resolve_standoffs", lambda self, occ: None)
     if knot == "head-on-paper-cells":  # a siding long enough for an AGV and its separation
         plant, starts, goals = corridor(7, 3, side_len=2.0), *KNOTS["head-on"][1:]
@@ -231,9 +231,6 @@ def test_maneuver_resolves_knots_in_the_simulator(knot, cfg, on, monkeypatch):
         plant, starts, goals = KNOTS[knot]
     pol = _only_maneuvers(maneuver_after_steps=5 if on else 0)
     cells = CellGraph(plant, cfg.cell_length_m)
-    from agv_fleet_manager.control.factory import make_controller
-    from agv_fleet_manager.sim.simulator import OneShot
-
     sim = Simulator(plant, cells, cfg, make_controller("highs+split", plant, cells, cfg),
                     deadlock_timeout_s=30.0, starts=starts, tasks=OneShot(goals), detours=pol)
     trace = []
@@ -259,9 +256,6 @@ def test_maneuver_resolves_knots_in_the_simulator(knot, cfg, on, monkeypatch):
 
 
 def test_an_agv_pushed_out_of_its_goal_again_and_again_counts_the_time_away():
-    from agv_fleet_manager.control.factory import make_controller
-    from agv_fleet_manager.sim.simulator import OneShot, Simulator
-
     plant = corridor(5, None)
     cells = CellGraph(plant, GRID.cell_length_m)
     sim = Simulator(plant, cells, GRID, make_controller("greedy", plant, cells, GRID),
