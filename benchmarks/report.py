@@ -99,6 +99,17 @@ def _movingai(results: Path) -> list[str]:
                  f"{r['unresolved_deadlocks']} | {_maneuvers(r.get('maneuvers'))} | "
                  f"{lat.get('p50', 0):.1f} / "
                  f"{lat.get('p99', 0):.1f} | {r['wall_s']:.0f} |")
+    target = [r for _, r in runs if r["map"].startswith("warehouse-10-20-10-2-1")
+              and r["agents"] == 400 and r["detours"]]
+    if target:
+        ok = [r for r in target if r["all_reached"]]
+        clean = all(r["collisions"] == 0 and r["unresolved_deadlocks"] == 0 for r in target)
+        how = ("0 collisions and 0 unresolved in all" if clean
+               else "with collisions or unresolved deadlocks")
+        L += ["", "Issue 7's target, warehouse-10-20-10-2-1 with 400 agents, every agent at its "
+              f"goal: {len(ok)} of {len(target)} runs with detours (seeds "
+              f"{', '.join(str(r.get('seed', '?')) for r in target)}), {how}: "
+              f"{'met' if len(ok) == len(target) and clean else 'not met'}"]
     cmds = [r["command"] for _, r in runs if r.get("command")]
     L += [""] + [f"- command: `.venv/bin/python {c}`" for c in cmds] + [""]
     return L
