@@ -1,9 +1,12 @@
 #!/usr/bin/env python3
-"""MovingAI one-shot benchmark (issue 7): each AGV from its ``.scen`` start to its goal, then
-done. Measures and prints; never fails on a result.
+"""MovingAI benchmark (issue 7). One-shot (default): each AGV from its ``.scen`` start to its
+goal, then done. Lifelong (``--mode lifelong``): from its ``.scen`` start, and a new goal, a
+random free cell of the map, every time it arrives, for ``--max-time``: throughput. Measures
+and prints; never fails on a result.
 
     .venv/bin/python benchmarks/movingai.py --map PATH.map --scen PATH.scen --agents 400
-        [--backend greedy] [--detours on|off] [--max-time 2000] [--out out/results/movingai.json]
+        [--mode one-shot|lifelong] [--backend greedy] [--detours on|off] [--max-time 2000]
+        [--out out/results/movingai.json]
 
 MovingAI semantics, as an AGV plant: one grid cell is one cell of the model (1 m at 1 m/s,
 dt 1 s), at most one AGV per cell, no swaps, following allowed (safety distance 1 cell, AGV
@@ -11,8 +14,9 @@ length 0.5 m so that the simulator's contact check accepts an AGV entering a cel
 leaving at right angles). The MovingAI files are data from elsewhere: pass their paths, never
 copy them into the repository.
 
-Reported: success (AGVs at their goal at the end), sum of costs and makespan (time steps; an
-AGV's cost is the last time it came to rest at its goal, so moving aside later counts),
+Reported: one-shot, success (AGVs at their goal at the end), sum of costs and makespan (time
+steps; an AGV's cost is the last time it came to rest at its goal, so moving aside later
+counts); lifelong, tasks done and per hour;
 collisions and near misses (the simulator's own check), stall episodes (an AGV with a task
 that did not move for ``--deadlock-s``), unresolved (AGVs not at their goal and stalled at
 the end), wall time and the planner's per-cycle latency, and the coordinated maneuvers the
@@ -36,7 +40,7 @@ from agv_fleet_manager.core import CellGraph, PlanningConfig  # noqa: E402
 from agv_fleet_manager.core.detours import DetourPolicy  # noqa: E402
 from agv_fleet_manager.core.plant import PlantParams, load_movingai_map  # noqa: E402
 from agv_fleet_manager.sim.scenarios import load_scen  # noqa: E402
-from agv_fleet_manager.sim.simulator import OneShot, Simulator  # noqa: E402
+from agv_fleet_manager.sim.simulator import OneShot, RandomGoals, Simulator  # noqa: E402
 from benchmarks.common import machine  # noqa: E402
 
 
@@ -51,7 +55,7 @@ def movingai_config(horizon_steps: int, period_steps: int) -> PlanningConfig:
 def run(map_path: str, scen_path: str, agents: int, backend: str, detours: bool,
         max_time_s: float, horizon: int, period: int, deadlock_s: float, seed: int = 0,
         time_limit_s: float = 2.0, policy: DetourPolicy | None = None,
-        progress: bool = False) -> dict:
+        progress: bool = False, mode: str = "one-shot") -> dict:
     t0 = time.perf_counter()
     plant = load_movingai_map(map_path)
     plant = dataclasses.replace(plant, params=PlantParams(speed_mps=1.0, safety_distance_m=1.0,
@@ -62,9 +66,13 @@ def run(map_path: str, scen_path: str, agents: int, backend: str, detours: bool,
     starts = {f"a{k:04d}": s for k, (s, _) in enumerate(pairs)}
     goals = {f"a{k:04d}": g for k, (_, g) in enumerate(pairs)}
     ctl = make_controller(backend, plant, cells, cfg, seed=seed, time_limit_s=time_limit_s)
+    if mode not in ("one-shot", "lifelong"):
+        raise ValueError(f"mode must be 'one-shot' or 'lifelong', got {mode!r}")
+    lifelong = mode == "lifelong"
+    # Lifelong: every goal, the first one too, drawn from the map's free cells (seeded).
+    tasks = RandomGoals(sorted(plant.graph.nodes), seed) if lifelong else OneShot(goals)
     sim = Simulator(plant, cells, cfg, ctl, deadlock_timeout_s=deadlock_s, starts=starts,
-                    tasks=OneShot(goals),
-                    detours=(policy or DetourPolicy()) if detours else None)
+                    tasks=tasks, detours=(policy or DetourPolicy()) if detours else None)
     setup = time.perf_counter() - t0
 
     def all_done():
@@ -75,7 +83,7 @@ def run(map_path: str, scen_path: str, agents: int, backend: str, detours: bool,
             print(f"  t={t:.0f}s done={sum(a.done for a in sim.agvs)}/{agents}",
                   file=sys.stderr, flush=True)
 
-    res = sim.run(max_time_s, progress=show, until=all_done)
+    res = sim.run(max_time_s, progress=show, until=None if lifelong else all_done)
     done = [a for a in sim.agvs if a.done]
     costs = [sim.last_arrival[a.agv_id] for a in done]
     dead_steps = int(round(deadlock_s / cfg.dt_s))
@@ -83,7 +91,8 @@ def run(map_path: str, scen_path: str, agents: int, backend: str, detours: bool,
     close = getattr(getattr(ctl, "backend", None), "close", None)
     if close:
         close()
-    return {
+    out = {
+        "mode": mode,
         "map": Path(map_path).name, "scen": Path(scen_path).name, "agents": agents,
         "backend": backend, "detours": detours, "horizon_steps": horizon,
         "period_steps": period, "max_time_s": max_time_s,
@@ -101,6 +110,13 @@ def run(map_path: str, scen_path: str, agents: int, backend: str, detours: bool,
         "maneuvers": {k: round(v, 4) if isinstance(v, float) else v
                       for k, v in sim.maneuver_stats.items()},
     }
+    if lifelong:  # success and costs are one-shot measures; here what counts is throughput
+        out.update(success=None, all_reached=None, sum_of_costs=None,
+                   sum_of_costs_reached=None, makespan=None, not_reached=[],
+                   tasks_done=res.tasks_done,
+                   throughput_tasks_per_h=round(res.throughput_tasks_per_h, 1),
+                   tasks_per_step=round(res.tasks_done / max(res.duration_s / cfg.dt_s, 1), 3))
+    return out
 
 
 def main(argv=None):
@@ -109,6 +125,10 @@ def main(argv=None):
     ap.add_argument("--map", required=True, help="MovingAI .map file")
     ap.add_argument("--scen", required=True, help="MovingAI .scen file")
     ap.add_argument("--agents", type=int, default=400, help="first N lines of the .scen")
+    ap.add_argument("--mode", choices=("one-shot", "lifelong"), default="one-shot",
+                    help="one-shot: to the .scen goal, then done; lifelong: from the .scen "
+                         "start, a new goal (a random free cell) on every arrival, for "
+                         "--max-time")
     ap.add_argument("--backend", default="greedy", help="planner backend (e.g. highs+split)")
     ap.add_argument("--detours", choices=("on", "off"), default="on")
     ap.add_argument("--max-time", type=float, default=2000.0, help="simulated seconds at most")
@@ -144,14 +164,18 @@ def main(argv=None):
                           rerank_steps=a.rerank_steps, livelock_steps=a.livelock_steps,
                           returning_parked_priority=a.returning_priority == "parked", **kw)
     r = run(a.map, a.scen, a.agents, a.backend, a.detours == "on", a.max_time, a.horizon,
-            a.period, a.deadlock_s, a.seed, a.time_limit, policy=policy, progress=a.progress)
+            a.period, a.deadlock_s, a.seed, a.time_limit, policy=policy, progress=a.progress,
+            mode=a.mode)
     r["policy"] = dataclasses.asdict(policy) if a.detours == "on" else None
     r["seed"] = a.seed
     r["command"] = " ".join(["benchmarks/movingai.py", *(argv or sys.argv[1:])])
     r["machine"] = machine()
-    print(f"{r['map']} {r['agents']} agents, backend {r['backend']}, detours {a.detours}: "
-          f"success {r['success']}/{r['agents']}, sum of costs {r['sum_of_costs']}, "
-          f"makespan {r['makespan']}, collisions {r['collisions']}, near misses "
+    result = (f"throughput {r['throughput_tasks_per_h']} tasks/h ({r['tasks_done']} tasks in "
+              f"{r['simulated_s']:g} s)" if a.mode == "lifelong" else
+              f"success {r['success']}/{r['agents']}, sum of costs {r['sum_of_costs']}, "
+              f"makespan {r['makespan']}")
+    print(f"{r['map']} {r['agents']} agents, {a.mode}, backend {r['backend']}, detours "
+          f"{a.detours}: {result}, collisions {r['collisions']}, near misses "
           f"{r['near_misses']}, stall episodes {r['stall_episodes']}, unresolved "
           f"{r['unresolved_deadlocks']}, wall {r['wall_s']} s, latency p50 "
           f"{r['latency_ms']['p50']:.1f} ms p99 {r['latency_ms']['p99']:.1f} ms, maneuvers "

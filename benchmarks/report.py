@@ -75,18 +75,20 @@ def _maneuvers(m: dict | None) -> str:
 def _movingai(results: Path) -> list[str]:
     """Section "One-shot MovingAI runs" from movingai_*.json (benchmarks/movingai.py)."""
     runs = [(f.stem, json.loads(f.read_text())) for f in sorted(results.glob("movingai_*.json"))]
-    if not runs:
+    lifelong = [(n, r) for n, r in runs if r.get("mode") == "lifelong"]
+    runs = [(n, r) for n, r in runs if r.get("mode", "one-shot") == "one-shot"]
+    if not runs and not lifelong:
         return []
-    L = ["## One-shot MovingAI runs (issue 7)", "",
-         "Each AGV from its `.scen` start to its goal, then parked there (it may still move "
-         "aside for others). One grid cell per step, at most one AGV per cell, no swaps. "
-         "Sum of costs and makespan in steps (an AGV's cost is the last time it came to rest "
-         "at its goal), given only when every agent arrived. 'stalls' counts episodes of an "
-         "AGV with a task not moving for 60 s; 'unresolved' those still stalled at the end. "
-         "'maneuvers' counts the coordinated maneuvers the deadlock rule started (finished "
-         "/ aborted in brackets) and the longest search for one; that search runs in the "
-         "simulator, outside the planner's cycle and its latency. "
-         "The map files are not in the repository (MovingAI benchmark data; pass their paths).",
+    L = ["## MovingAI runs (issue 7)", "",
+         "One-shot: each AGV from its `.scen` start to its goal, then parked there (it may still "
+         "move aside for others). One grid cell per step, at most one AGV per cell, no swaps. Sum "
+         "of costs and makespan in steps (an AGV's cost is the last time it came to rest at its "
+         "goal), given only when every agent arrived. 'stalls' counts episodes of an AGV with a "
+         "task not moving for 60 s; 'unresolved' those still stalled at the end. 'maneuvers' "
+         "counts the coordinated maneuvers the deadlock rule started (finished / aborted in "
+         "brackets) and the longest search for one; that search runs in the simulator, outside the"
+         " planner's cycle and its latency. The map files are not in the repository (MovingAI "
+         "benchmark data; pass their paths).",
          "", "| run | map | agents | backend | detours | seed | reached | sum of costs | "
          "makespan | collisions | stalls | unresolved | maneuvers | p50 / p99 ms | wall s |",
          "|---|---|--:|---|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|"]
@@ -110,7 +112,24 @@ def _movingai(results: Path) -> list[str]:
               f"goal: {len(ok)} of {len(target)} runs with detours (seeds "
               f"{', '.join(str(r.get('seed', '?')) for r in target)}), {how}: "
               f"{'met' if len(ok) == len(target) and clean else 'not met'}"]
-    cmds = [r["command"] for _, r in runs if r.get("command")]
+    if lifelong:
+        L += ["", "Lifelong: each AGV from its `.scen` start, and on every arrival a new goal, a "
+              "random free cell of the map (seeded), for the whole run: throughput.", "",
+              "| run | map | agents | backend | detours | seed | plant s | tasks | tasks/h | "
+              "tasks/step | collisions | stalls | unresolved | maneuvers | p50 / p99 ms | "
+              "wall s |",
+              "|---|---|--:|---|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|"]
+        for name, r in lifelong:
+            lat = r.get("latency_ms", {})
+            L.append(f"| {name} | {r['map']} | {r['agents']} | `{r['backend']}` | "
+                     f"{'on' if r['detours'] else 'off'} | {r.get('seed', '')} | "
+                     f"{r['simulated_s']:g} | {r['tasks_done']} | "
+                     f"{r['throughput_tasks_per_h']:g} | {r['tasks_per_step']:g} | "
+                     f"{r['collisions']} | {r['stall_episodes']} | "
+                     f"{r['unresolved_deadlocks']} | {_maneuvers(r.get('maneuvers'))} | "
+                     f"{lat.get('p50', 0):.1f} / {lat.get('p99', 0):.1f} | "
+                     f"{r['wall_s']:.0f} |")
+    cmds = [r["command"] for _, r in runs + lifelong if r.get("command")]
     L += [""] + [f"- command: `.venv/bin/python {c}`" for c in cmds] + [""]
     return L
 

@@ -344,3 +344,40 @@ def test_movingai_one_shot_small_all_reach_with_detours(tmp_path):
     assert on["validator_rejections"] == 0 and on["makespan"] is not None
     off = main([*args, "--detours", "off", "--out", str(tmp_path / "off.json")])
     assert off["success"] < 60 and off["unresolved_deadlocks"] > 0
+
+
+LIFELONG_MAP = """type octile
+height 7
+width 12
+map
+............
+.@@@@.@@@@@.
+............
+.@@@@@.@@@@.
+............
+.@@@.@@@@@@.
+............
+"""
+
+
+def test_movingai_lifelong_mode_keeps_finishing_tasks(tmp_path):
+    """The benchmark's lifelong mode on a small map of our own: new goals on every arrival,
+    tasks keep being done, collision-free, and the report lists it as lifelong."""
+    from benchmarks import report
+    from benchmarks.movingai import main
+
+    (tmp_path / "m.map").write_text(LIFELONG_MAP)
+    free = [(x, y) for y, row in enumerate(LIFELONG_MAP.splitlines()[4:])
+            for x, ch in enumerate(row) if ch == "."]
+    lines = ["version 1"] + [f"0\tm.map\t12\t7\t{x}\t{y}\t{x}\t{y}\t0" for x, y in free[::4]]
+    (tmp_path / "m.scen").write_text("\n".join(lines) + "\n")
+    res = tmp_path / "results"
+    r = main(["--map", str(tmp_path / "m.map"), "--scen", str(tmp_path / "m.scen"),
+              "--agents", "10", "--mode", "lifelong", "--backend", "highs+split",
+              "--max-time", "150", "--out", str(res / "movingai_lifelong_small.json")])
+    assert r["mode"] == "lifelong" and r["simulated_s"] == 150
+    assert r["tasks_done"] >= 20 and r["throughput_tasks_per_h"] > 0
+    assert r["collisions"] == 0 and r["near_misses"] == 0 and r["validator_rejections"] == 0
+    assert r["success"] is None and r["unresolved_deadlocks"] == 0
+    md = "\n".join(report._movingai(res))
+    assert "Lifelong" in md and "movingai_lifelong_small" in md
