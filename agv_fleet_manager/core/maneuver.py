@@ -13,9 +13,10 @@ execute safely:
   ball), in which the maneuver may move; every AGV standing in it takes part, every other cell
   is a wall for the search.
 * :func:`joint_plan` — prioritized planning (space-time A* per AGV, in turn, each avoiding the
-  ones planned before it and their goals once they arrive), with restarts in other orders until
-  one order works. Not complete, but the knots that stop the receding-horizon rule are small,
-  and a few dozen orders of a handful of AGVs is milliseconds to a second.
+  ones planned before it and their goals once they arrive), with restarts in other orders and
+  start delays; if no order works (an AGV has to back out of a dead end first), A* over the
+  joint positions of the AGVs that have to move. The knots that stop the receding-horizon rule
+  are small: milliseconds to a second or two.
 * :class:`Maneuver` — execution as an action dependency graph (Hönig et al. 2019): each AGV
   gets the cells of its plan as its route, and may enter its k-th cell only once every AGV
   that the plan has there (or within the separation) earlier has moved on. Delays (the planner

@@ -427,7 +427,8 @@ class Simulator:
             if any(agvs[k].loop or agvs[k].maneuver is not None for k in members):
                 reason = "busy"
                 break
-            targets = self._maneuver_targets(members, knot, mask)
+            dist = RegionDistances(self.detour_planner.successors, mask)
+            targets = self._maneuver_targets(members, knot, mask, dist)
             if targets is None:
                 break
             t0 = time.perf_counter()
@@ -435,7 +436,7 @@ class Simulator:
                                [agvs[k].cell for k in members], targets,
                                t_max=min(400, 2 * int(mask.sum()) + 20),
                                tries=pol.maneuver_tries, seed=self._maneuver_seed,
-                               first=[s for s, k in enumerate(members) if k in knot])
+                               first=[s for s, k in enumerate(members) if k in knot], dist=dist)
             dt = time.perf_counter() - t0
             self._maneuver_seed += 1
             st["search_s_total"] += dt
@@ -463,10 +464,10 @@ class Simulator:
         if len(knot) > 1:
             mask = region(dp.successors, seeds, radius, self.cells.num_cells)
         members = [k for k, b in enumerate(agvs) if mask[b.cell]]
-        ball = self._ball()
-        if len(ball(int(agvs[i].cell))) > 1:
+        if self.config.min_separation_cells > 1:
             # Separation of more than one cell: cells near an AGV outside the region are not
             # free for the maneuver (the planner would hold a member there).
+            ball = self._ball()
             inner = set(members)
             for k, b in enumerate(agvs):
                 if k not in inner:
@@ -474,11 +475,12 @@ class Simulator:
                         mask[c] = False
         return knot, mask, members
 
-    def _maneuver_targets(self, members, knot, mask) -> list[int] | None:
+    def _maneuver_targets(self, members, knot, mask, dist: RegionDistances
+                          ) -> list[int] | None:
         """Where each member ends the maneuver: at its goal if it can get there inside the
-        region, else (and if parked) where it is; the stuck ones choose first."""
+        region (``dist``: distances in it), else (and if parked) where it is; the stuck ones
+        choose first."""
         agvs = self.agvs
-        dist = RegionDistances(self.detour_planner.successors, mask)
         targets = {}
         for k in members:
             b = agvs[k]
