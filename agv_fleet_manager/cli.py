@@ -7,26 +7,11 @@ import json
 import sys
 from pathlib import Path
 
+from .control.params import add_cli_options
 from .core.cells import CellGraph
 from .core.plant import PlantFileError, load_plant
+from .core.plant_files import find_plant
 from .core.types import PlanningConfig
-
-
-def find_plant(name: str) -> Path:
-    """A plant file path, or the name of a shipped plant (``paper`` → paper_plant.yaml)."""
-    p = Path(name)
-    if p.exists():
-        return p
-    stem = name if name.endswith("_plant") or name.endswith(".yaml") else f"{name}_plant"
-    stem = stem.removesuffix(".yaml")
-    here = Path(__file__).resolve().parent
-    roots = [here.parent / "config/plants",
-             Path(sys.prefix) / "share/agv_fleet_manager/config/plants"]
-    for root in roots:
-        f = root / f"{stem}.yaml"
-        if f.exists():
-            return f
-    raise PlantFileError(name, "file", "does not exist (and is not a shipped plant name)")
 
 
 def _config(args, plant) -> PlanningConfig:
@@ -39,14 +24,19 @@ def _config(args, plant) -> PlanningConfig:
 
 def _simulate(args, name: str, progress: bool):
     from .control.factory import make_controller
+    from .control.params import cli_planner_values, planner_settings, solver_options
     from .sim.simulator import Simulator
 
     plant = load_plant(find_plant(args.plant))
     cfg = _config(args, plant)
     cells = CellGraph(plant, cfg.cell_length_m)
+    detours, options, workers = planner_settings(cli_planner_values(args))
     ctl = make_controller(name, plant, cells, cfg, seed=args.seed, time_limit_s=args.time_limit,
-                          backup=args.backup)
-    sim = Simulator(plant, cells, cfg, ctl, deadlock_timeout_s=args.deadlock_timeout)
+                          backup=args.backup,
+                          backend_options=(solver_options(name, options, workers)
+                                           if name != "conventional" else None))
+    sim = Simulator(plant, cells, cfg, ctl, deadlock_timeout_s=args.deadlock_timeout,
+                    detours=detours)
     bar = None
     if progress:
         try:
@@ -172,6 +162,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--deadlock-timeout", type=float, default=60.0)
     s.add_argument("--figures", default=None, help="folder for waiting-time maps (PNG)")
     s.add_argument("--json", action="store_true", help="print metrics as JSON")
+    add_cli_options(s.add_argument_group("planner (the planner node's parameters of the same "
+                                         "names)"))
     s.set_defaults(func=cmd_simulate)
     p = sub.add_parser("plants", help="plant files")
     psub = p.add_subparsers(dest="plants_command", required=True)
@@ -208,9 +200,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_replay(args) -> int:
-    from .bags.replay import format_result, replay, replay_live
+    from .bags.replay import format_result, replay
 
     if args.live:
+        from .ros.live_bags import replay_live
+
         try:
             r = replay_live(args.bag, args.plant, domain_id=args.domain_id)
         except RuntimeError as exc:  # ROS setup missing, a node died, a timeout
@@ -223,7 +217,7 @@ def cmd_replay(args) -> int:
 
 
 def cmd_record(args) -> int:
-    from .bags.record import record_demo
+    from .ros.live_bags import record_demo
 
     try:
         r = record_demo(args.bag, plant=args.plant, solver=args.solver,

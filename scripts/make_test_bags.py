@@ -18,7 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agv_fleet_manager.bags.record import record_demo  # noqa: E402
+from agv_fleet_manager.ros.live_bags import record_demo  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / "test" / "data"
 

@@ -11,12 +11,8 @@ import pytest
 pytest.importorskip("rosbags")
 
 from agv_fleet_manager.bags.io import BagError, BagWriter, read_bag  # noqa: E402
-from agv_fleet_manager.bags.replay import (  # noqa: E402
-    check_commands,
-    parse_bag,
-    replay,
-    replay_live,
-)
+from agv_fleet_manager.bags.replay import check_commands, parse_bag, replay  # noqa: E402
+from agv_fleet_manager.ros.live_bags import replay_live  # noqa: E402
 
 DATA = Path(__file__).parent / "data"
 BAGS = ["demo_normal", "demo_agv_silent", "demo_planner_restart"]
@@ -38,7 +34,7 @@ def test_restart_bag_has_real_plans_after_the_restart():
     plans; replay follows both exactly because the status carries the planner's inputs."""
     r = replay(DATA / "demo_planner_restart")
     after = [c for c in r.cycles if c.epoch == 1]
-    assert any(c.fallback.startswith("hold in place: missing") for c in after)
+    assert any(c.fallback.startswith("hold in place: no state yet from") for c in after)
     planned = [c for c in after if not c.fallback]
     assert len(planned) >= 5 and all(c.same and c.compared for c in planned)
 
@@ -61,9 +57,9 @@ def test_replay_is_deterministic():
 def test_the_command_check_rejects_unsafe_commands():
     """The live replay's independent check can fail: two AGVs' recorded commands moved onto
     one another's cells are refused."""
+    from agv_fleet_manager.control.messages import CommandSpec
     from agv_fleet_manager.core.cells import CellGraph
     from agv_fleet_manager.core.types import PlanningConfig
-    from agv_fleet_manager.ros.planner_logic import CommandSpec
 
     data = parse_bag(DATA / "demo_normal")
     cmds = data.epochs[0].cmds[3]
@@ -169,7 +165,7 @@ def test_record_sqlite3_then_replay(ros_ok, tmp_path):
     import os
     import sqlite3
 
-    from agv_fleet_manager.bags.record import record_demo
+    from agv_fleet_manager.ros.live_bags import record_demo
 
     bag = tmp_path / "rec"
     facts = record_demo(bag, plant="paper", solver="sa", seed=3, duration_s=9.0,

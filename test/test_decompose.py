@@ -10,6 +10,7 @@ import pytest
 
 from agv_fleet_manager.core import PlanValidator, build_problem
 from agv_fleet_manager.solvers import frontier, get_backend
+from agv_fleet_manager.solvers.decompose import DecomposingBackend
 from agv_fleet_manager.solvers.frontier import solve_components
 
 from .conftest import random_instance
@@ -89,6 +90,33 @@ def test_parallel_workers_match_in_process():
     mono = get_backend("highs").solve(p, time_limit_s=30, seed=0)
     assert par.objective == pytest.approx(mono.objective)
     assert par.objective >= inproc.objective
+
+
+def test_composite_wraps_the_child_it_is_given():
+    """A child instance handed in directly (no registry): solved in-process, and pickled to
+    the worker processes when no factory is given; the DP default follows the child."""
+    p = warehouse_problem(n_agvs=60, seed=1)
+    mono = get_backend("highs").solve(p, time_limit_s=30, seed=0)
+    child = get_backend("highs")
+    be = DecomposingBackend(child, workers=2, parallel_min_variables=0, dp_max_states=0)
+    assert be.child is child and be.name == "highs+split"
+    try:
+        par = be.solve(p, time_limit_s=10, seed=0)
+    finally:
+        be.close()
+    assert par.info["parallel"] and par.info["solver_calls"] > 1 and par.optimal
+    assert par.objective == pytest.approx(mono.objective)
+    own = DecomposingBackend(get_backend("highs"), workers=1).solve(p, time_limit_s=10, seed=0)
+    assert own.info["dp"] > 0 and own.objective == pytest.approx(mono.objective)
+    assert DecomposingBackend(get_backend("greedy")).dp_max_states == 0
+    with pytest.raises(TypeError, match="child must be a Backend"):
+        DecomposingBackend("highs")
+
+
+def test_split_passes_inner_options_to_the_child():
+    be = get_backend("sa+split", workers=1, inner_options={"num_reads": 3})
+    assert be.child.name == "sa" and be.child.num_reads == 3
+    assert be.child_factory().num_reads == 3  # what each worker process builds
 
 
 def test_unknown_inner_backend():

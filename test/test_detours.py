@@ -8,6 +8,7 @@ import dimod
 import numpy as np
 import pytest
 
+from agv_fleet_manager.control.detours import DetourPlanner, DetourPolicy
 from agv_fleet_manager.control.factory import make_controller
 from agv_fleet_manager.core import (
     AgvSnapshot,
@@ -18,7 +19,6 @@ from agv_fleet_manager.core import (
     build_problem,
     plant_from_dict,
 )
-from agv_fleet_manager.core.detours import DetourPlanner, DetourPolicy
 from agv_fleet_manager.core.warehouse import warehouse_plant
 from agv_fleet_manager.sim.scenarios import separated_starts
 from agv_fleet_manager.sim.simulator import OneShot, RandomGoals, Simulator
@@ -257,7 +257,7 @@ def test_lifelong_two_way_warehouse_keeps_finishing_tasks():
 
 
 def test_wait_for_graph_and_who_gives_way():
-    from agv_fleet_manager.core.detours import standoffs, waits_for
+    from agv_fleet_manager.control.detours import standoffs, waits_for
 
     # 0 and 1 head-on; 2 waits for 3, which is parked; 4 waits for 0 (a chain, no cycle)
     cells_now = np.array([10, 11, 20, 21, 9])
@@ -298,19 +298,19 @@ def test_agv_back_from_giving_way_does_not_push_out_the_one_it_gave_way_to(pushe
         y.pushed_by.add(0)
     occ = np.zeros(cells.num_cells, dtype=bool)
     occ[[w.cell, y.cell]] = True
-    sim._resolve_standoffs(occ)
+    sim.manager.coordinator._resolve_standoffs(occ)
     if pushed:
         assert w.yield_to is None and w.done
     else:
-        assert w.yield_to == 1 and w.route[-1] == cells.node_cell["s"]
+        assert w.yield_to == 1 and w.path[-1] == cells.node_cell["s"]
     # after waiting keep_pusher_steps the rule lapses (y may have no way round)
     y.still_steps = DetourPolicy().keep_pusher_steps
-    sim._resolve_standoffs(occ)
+    sim.manager.coordinator._resolve_standoffs(occ)
     assert w.yield_to == 1
 
 
 def test_refuge_is_off_the_other_route_and_respects_the_check():
-    from agv_fleet_manager.core.detours import refuge_path
+    from agv_fleet_manager.control.detours import refuge_path
 
     plant = corridor(7, 3)
     cells = CellGraph(plant, 1.0)

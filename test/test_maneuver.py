@@ -6,10 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from agv_fleet_manager.control.coordination import Coordinator
+from agv_fleet_manager.control.detours import DetourPlanner, DetourPolicy
 from agv_fleet_manager.control.factory import make_controller
+from agv_fleet_manager.control.maneuver import Maneuver, joint_plan, plan_is_valid, region
 from agv_fleet_manager.core import CellGraph, PlanningConfig
-from agv_fleet_manager.core.detours import DetourPlanner, DetourPolicy
-from agv_fleet_manager.core.maneuver import Maneuver, joint_plan, plan_is_valid, region
 from agv_fleet_manager.core.plant import load_movingai_map
 from agv_fleet_manager.sim.simulator import OneShot, Simulator
 
@@ -224,7 +225,7 @@ PAPER_CELLS = PlanningConfig(merge_zones=False)  # 0.5 m cells, 1.5 m safety dis
                                       ("head-on-paper-cells", PAPER_CELLS)])
 @pytest.mark.parametrize("on", [True, False], ids=["maneuvers", "none"])
 def test_maneuver_resolves_knots_in_the_simulator(knot, cfg, on, monkeypatch):
-    monkeypatch.setattr(Simulator, "_resolve_standoffs", lambda self, occ: None)
+    monkeypatch.setattr(Coordinator, "_resolve_standoffs", lambda self, occ: None)
     if knot == "head-on-paper-cells":  # a siding long enough for an AGV and its separation
         plant, starts, goals = corridor(7, 3, side_len=2.0), *KNOTS["head-on"][1:]
     else:
@@ -266,14 +267,16 @@ def test_an_agv_pushed_out_of_its_goal_again_and_again_counts_the_time_away():
     assert a.done
 
     def away(k):
-        a.done, a.aside, a.route, a.index = False, True, (n["c1"], n["c2"]), 0
+        a.done, a.aside = False, True
+        a.follow((n["c1"], n["c2"]))
         for _ in range(k):
-            sim._track_progress()
+            sim.manager.coordinator._track_progress()
 
     def home(k):
-        a.done, a.aside, a.route, a.index = True, False, (n["c2"],), 0
+        a.done, a.aside = True, False
+        a.follow((n["c2"],))
         for _ in range(k):
-            sim._track_progress()
+            sim.manager.coordinator._track_progress()
 
     home(1)
     away(4)

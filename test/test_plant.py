@@ -9,6 +9,7 @@ import yaml
 
 from agv_fleet_manager.core import CellGraph, PlantFileError, load_plant, plant_from_dict
 from agv_fleet_manager.core.plant import load_movingai_map, movingai_node
+from agv_fleet_manager.core.plant_files import find_plant
 
 from .conftest import PAPER, SHARED
 
@@ -150,3 +151,19 @@ def test_movingai_benchmark_map_loads():
     free = sum(row.count(".") for row in
                (SHARED / "movingai/random-32-32-10.map").read_text().splitlines()[4:])
     assert p.graph.number_of_nodes() == free
+
+
+def test_find_plant_paths_and_shipped_names(tmp_path, monkeypatch):
+    """A path is returned as given (YAML or .map); a shipped name in any of its spellings is
+    the shipped file; anything else is a PlantFileError naming it."""
+    monkeypatch.chdir(tmp_path)  # a name must not resolve through the working directory
+    m = tmp_path / "t.map"
+    m.write_text("type octile\nheight 1\nwidth 2\nmap\n..\n")
+    assert find_plant(str(m)) == m
+    assert find_plant(str(PAPER)) == PAPER
+    for name in ("paper", "paper_plant", "paper_plant.yaml"):
+        f = find_plant(name)
+        assert f.resolve() == PAPER.resolve(), name
+        assert load_plant(f).name == "paper_plant"
+    with pytest.raises(PlantFileError, match="warp: file: .*not a shipped plant name"):
+        find_plant("warp")

@@ -19,7 +19,19 @@ import numpy as np
 import pytest
 import yaml
 
+from agv_fleet_manager.control.cycle import PlanningCycle
 from agv_fleet_manager.control.factory import make_controller
+from agv_fleet_manager.control.messages import (
+    STATUS_HOLDING,
+    STATUS_MOVING,
+    CommandSpec,
+    StateReport,
+    TaskSpec,
+    WaypointSpec,
+    build_commands,
+    executed_working_rate,
+)
+from agv_fleet_manager.control.tracking import FleetTracker
 from agv_fleet_manager.core import (
     AgvSnapshot,
     CellGraph,
@@ -36,23 +48,11 @@ from agv_fleet_manager.ros.agv_logic import MockAgv
 from agv_fleet_manager.ros.clock_logic import LockstepClock
 from agv_fleet_manager.ros.dispatch_logic import RandomStationTasks, loop_tasks
 from agv_fleet_manager.ros.monitor_logic import FleetObserver, LaneGeometry
-from agv_fleet_manager.ros.planner_logic import (
-    STATUS_HOLDING,
-    STATUS_MOVING,
-    CommandSpec,
-    FleetTracker,
-    PlanningCycle,
-    StateReport,
-    TaskSpec,
-    WaypointSpec,
-    build_commands,
-    executed_working_rate,
-)
 from agv_fleet_manager.sim.simulator import Simulator
 
 from .conftest import ROOT
 
-LOGIC_MODULES = ["config", "planner_logic", "agv_logic", "dispatch_logic", "monitor_logic",
+LOGIC_MODULES = ["config", "agv_logic", "dispatch_logic", "monitor_logic",
                  "clock_logic", "env", "demo"]
 
 

@@ -49,6 +49,14 @@ def backend(request):
     return be
 
 
+def test_backend_names_with_split_forms():
+    base = backend_names()
+    both = backend_names(split=True)
+    assert both == base + [f"{n}+split" for n in base]
+    for name in both:  # each one a name that get_backend builds
+        assert get_backend(name).name == name
+
+
 @pytest.mark.parametrize("k", range(len(INSTANCES)))
 def test_backend_conformance(backend, k):
     cells, snap, cfg = INSTANCES[k]

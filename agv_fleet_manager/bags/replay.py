@@ -10,6 +10,10 @@ does and compared with the recorded ``/agv/<id>/route_command`` messages of that
 A planner restart shows in the bag as a ``/planner/status`` message with cycle 0; replay then
 starts a new tracker and controller too (the new planner saw the transient-local tasks but
 only the states published after it started).
+
+The same replay through live topics, with a real planner node, is
+:func:`agv_fleet_manager.ros.live_bags.replay_live`; it uses :func:`recorded_planner`,
+:func:`compare_commands` and :func:`check_commands` from here.
 """
 
 from __future__ import annotations
@@ -79,7 +83,7 @@ def _cmd_key(c):
 def load_inputs(bag: str | Path, plant: str | None = None):
     """(meta, messages) of a recorded fleet bag; checks it fits ``plant`` (a name or file)."""
     from ..core.plant import load_plant
-    from ..ros.config import resolve_plant_file
+    from ..core.plant_files import find_plant as resolve_plant_file
 
     msgs = list(read_bag(bag, require=[META_TOPIC, TASK_TOPIC, STATUS_TOPIC]))
     meta_msgs = [m for m in msgs if m.topic == META_TOPIC]
@@ -137,7 +141,7 @@ class BagInputs:
 def parse_bag(bag: str | Path, plant: str | None = None, prefix: str | None = None
               ) -> BagInputs:
     """Read a fleet bag into :class:`BagInputs` (raises :class:`BagError` when unusable)."""
-    from ..ros.planner_logic import CommandSpec, StateReport, TaskSpec, WaypointSpec
+    from ..control.messages import CommandSpec, StateReport, TaskSpec, WaypointSpec
 
     meta, pl, plant_path, msgs = load_inputs(bag, plant)
     prefix = prefix or meta.get("planner", {}).get("agv_topic_prefix", "/agv")
@@ -263,10 +267,10 @@ class InputFeed:
         return tasks, states
 
 
-def _recorded_planner(bag, plant):
+def recorded_planner(bag, plant):
     """(bag inputs, planner parameters, planner config, cells) as recorded in ``bag``."""
+    from ..control.params import planner_config_from_params
     from ..core.cells import CellGraph
-    from ..ros.config import planner_config_from_params
 
     data = parse_bag(bag, plant)
     params = dict(data.meta.get("planner", {}))
@@ -278,12 +282,12 @@ def _recorded_planner(bag, plant):
 
 def replay(bag: str | Path, plant: str | None = None, progress=None) -> ReplayResult:
     """Replay ``bag`` offline; see the module doc."""
-    from ..control.factory import make_controller
+    from ..control.factory import make_fleet_manager
+    from ..control.messages import build_commands
     from ..core.routes import RouteDatabase
-    from ..ros.planner_logic import FleetTracker, PlanningCycle, build_commands
 
     t_wall = time.perf_counter()
-    data, params, cfg, cells = _recorded_planner(bag, plant)
+    data, params, cfg, cells = recorded_planner(bag, plant)
     pl = data.plant
     routes = RouteDatabase(cells)
 
@@ -291,16 +295,11 @@ def replay(bag: str | Path, plant: str | None = None, progress=None) -> ReplayRe
     skipped: list[str] = []
     for ep in data.epochs:
         k = ep.index
-        tracker = FleetTracker(cells, routes, cfg.agv_ids, cfg.planning,
-                               cfg.off_plant_tolerance_m)
-        ctl = make_controller(cfg.solver, pl, cells, cfg.planning, seed=cfg.seed,
-                              time_limit_s=cfg.time_limit_s, backup=cfg.backup_solver or None,
-                              zone_radius_m=cfg.zone_radius_m)
-        runner = PlanningCycle(ctl, cells, cfg.planning)
+        manager = make_fleet_manager(cfg, pl, cells, routes)  # a fresh planner per epoch
         feed = InputFeed(data, ep)
 
-        def task_of(a, tracker=tracker):
-            tr = tracker.tracks.get(a)
+        def task_of(a, manager=manager):
+            tr = manager.tracker.tracks.get(a)
             return tr.task.task_id if tr is not None and tr.task is not None else ""
 
         try:
@@ -312,26 +311,27 @@ def replay(bag: str | Path, plant: str | None = None, progress=None) -> ReplayRe
                 if t is None:
                     skipped.append(f"epoch {k} cycle {cycle}: its instant is not recorded")
                     continue
-                _feed(tracker, *feed.due(t, st, task_of))
+                _feed(manager, *feed.due(t, st, task_of))
                 if st is not None and not st.agv_count:
                     skipped.append(f"epoch {k} cycle {cycle}: no plan: no AGV state")
                     continue
-                snap = tracker.snapshot(t, cycle, cfg.stale_after_s)
-                if snap.missing and cfg.require_all_agvs:
-                    out = runner.hold(snap.snapshot, "missing " + ", ".join(snap.missing))
-                else:
-                    out = runner.run(snap.snapshot, cfg.deadline_s)
+                out = manager.plan_cycle(t, cycle, stale_after_s=cfg.stale_after_s,
+                                         deadline_s=cfg.deadline_s,
+                                         require_all=cfg.require_all_agvs).outcome
+                if out is None:
+                    skipped.append(f"epoch {k} cycle {cycle}: no plan: no usable AGV state")
+                    continue
                 cmds = build_commands(out.plan, t, cells, cfg.planning.dt_s,
                                       cfg.command_validity_s, cycle, cfg.frame_id)
                 note, diffs = "", []
                 if st is not None and st.backend == "previous":  # the node's late plan
-                    runner.discard()
+                    manager.discard()
                     note = "ready late, not published by the planner: replayed and discarded"
                 elif rec:
                     diffs = compare_commands(rec, cmds)
-                    tracker.note_commands(rec)  # what the AGVs were actually told
+                    manager.hand_out(out.plan, rec)  # what the AGVs were actually told
                 else:
-                    tracker.note_commands(cmds)
+                    manager.hand_out(out.plan, cmds)
                     note = ("published, but not in the bag (the recorder had not matched the "
                             "planner's publishers yet): nothing to compare")
                 results.append(CycleResult(
@@ -341,7 +341,7 @@ def replay(bag: str | Path, plant: str | None = None, progress=None) -> ReplayRe
                 if progress:
                     progress(results[-1])
         finally:
-            runner.shutdown()
+            manager.shutdown()
     return ReplayResult(str(bag), pl.name, cfg.solver, cfg.seed, results,
                         time.perf_counter() - t_wall, skipped)
 
@@ -368,99 +368,11 @@ def check_commands(cmds, cells, cfg) -> tuple[bool, str]:
     return res.ok, res.summary()
 
 
-def replay_live(bag: str | Path, plant: str | None = None, *, domain_id: int | None = None,
-                timeout_s: float = 600.0, progress=None, log_dir: str | None = None
-                ) -> ReplayResult:
-    """Replay ``bag`` through live topics: per planner epoch, a fresh ``planner`` node
-    (``use_sim_time``, the recorded parameters) and a ``replay_driver`` node that feeds it
-    the recorded inputs in lockstep (:mod:`agv_fleet_manager.ros.replay_driver_node`). Each
-    cycle's received commands are compared with the recorded ones and checked with the
-    independent validator; solve time is the planner's reported one."""
-
-    import yaml
-
-    from ..ros import demo
-    from ..ros import env as ros_env
-    from ..ros.planner_logic import CommandSpec, WaypointSpec
-
-    t_wall = time.perf_counter()
-    data, params, cfg, cells = _recorded_planner(bag, plant)
-    pl = data.plant
-    env, logs = demo.prepare_run(domain_id, log_dir, "agv_fleet_replay_")
-    pfile = logs / "planner_params.yaml"
-    pfile.write_text(yaml.safe_dump({"planner": {"ros__parameters": {
-        **{k: v for k, v in params.items() if v is not None and v != []},
-        "use_sim_time": True}}}))
-    results: list[CycleResult] = []
-    skipped: list[str] = []
-    deadline = time.monotonic() + timeout_s
-    for ep in data.epochs:
-        fleet = demo.Fleet(log_dir=logs)
-        try:
-            fleet.start(f"planner_{ep.index}", ros_env.node_command(
-                "planner_node", "--params-file", str(pfile)), env)
-            drv = fleet.start(f"replay_driver_{ep.index}", ros_env.node_command(
-                "replay_driver_node", *demo.ros_params(
-                    bag_path=str(Path(bag).resolve()), plant_file=str(data.plant_path),
-                    epoch=ep.index)), env, pipe=True)
-            lines = demo.JsonLines(drv.popen.stdout)
-            while True:
-                left = deadline - time.monotonic()
-                try:
-                    ev = lines.get(timeout_s=max(0.1, left))
-                except Exception:  # noqa: BLE001 - queue.Empty: out of time
-                    raise RuntimeError(f"live replay of {bag} took longer than {timeout_s} s"
-                                       f" (logs in {logs})") from None
-                if ev is None:
-                    dead = [f"{p.name} (exit {p.popen.poll()}): {demo.log_tail(p.log, 5)}"
-                            for p in fleet.dead()]
-                    raise RuntimeError(f"the replay driver ended without finishing epoch "
-                                       f"{ep.index}; {dead or 'no process died'} (logs in "
-                                       f"{logs})")
-                if ev.get("event") == "error":
-                    raise RuntimeError(f"live replay of {bag}, epoch {ep.index}: "
-                                       f"{ev['error']} (logs in {logs})")
-                if ev.get("event") == "done":
-                    break
-                if ev.get("event") != "cycle":
-                    continue
-                cycle, t, st = ev["cycle"], ev["t"], ev["status"]
-                got = [CommandSpec(c["agv_id"], c["plan_id"], c["stamp_s"],
-                                   tuple(WaypointSpec(w[0], w[1], w[2], int(w[3]))
-                                         for w in c["waypoints"]),
-                                   c["valid_for_s"], c["hold"], c["frame_id"])
-                       for c in ev["commands"]]
-                rec = ep.cmds.get(cycle)
-                if not st["agv_count"]:
-                    skipped.append(f"epoch {ep.index} cycle {cycle}: no plan: no AGV state")
-                    continue
-                ok, summary = check_commands(got, cells, cfg.planning)
-                note, diffs = "", []
-                if st["backend"] == "previous":
-                    note = "ready late, not published by the planner"
-                elif rec:
-                    diffs = compare_commands(rec, got)
-                else:
-                    note = "no recorded commands to compare with"
-                if not ok:
-                    note = (note + "; " if note else "") + f"validator: {summary}"
-                results.append(CycleResult(
-                    ep.index, cycle, t, not diffs, ok, float(st["solve_time_s"]),
-                    st["fallback"], ep.status[cycle].fallback if cycle in ep.status else "",
-                    diffs, compared=bool(rec) and st["backend"] != "previous", note=note))
-                if progress:
-                    progress(results[-1])
-        finally:
-            fleet.stop()
-    return ReplayResult(str(bag), pl.name, cfg.solver, cfg.seed, results,
-                        time.perf_counter() - t_wall, skipped)
-
-
-def _feed(tracker, tasks, states) -> None:
+def _feed(manager, tasks, states) -> None:
     for _, task, _ in tasks:
-        tracker.set_task(task)
+        manager.set_task(task)
     for _, a, r, _ in states:
-        tracker.update_state(r, a)
+        manager.report_state(r, a)
 
 
 def compare_commands(recorded, replayed) -> list[str]:

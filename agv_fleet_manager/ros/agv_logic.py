@@ -17,8 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from ..core.cells import CellGraph, CellId
-from .planner_logic import (
+from ..control.messages import (
     EPS_T,
     STATUS_ERROR,
     STATUS_HOLDING,
@@ -27,6 +26,7 @@ from .planner_logic import (
     CommandSpec,
     WaypointSpec,
 )
+from ..core.cells import CellGraph, CellId
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,7 @@
-"""Node parameters: one table per node (name, default, range, doc) and pure functions that
-validate a set of values and freeze them into a config object (STYLE.md "ROS parameters").
+"""Node parameters of the nodes other than the planner (mock AGV, dispatcher, clock, monitor):
+one table per node (name, default, range, doc) and pure functions that validate a set of
+values and freeze them into a config object (STYLE.md "ROS parameters"). The planner's table
+is :mod:`agv_fleet_manager.control.params` (offline replay uses it too).
 
 Nothing here imports rclpy: the nodes turn :class:`ParamSpec` rows into
 ``ParameterDescriptor`` s with ``FloatingPointRange`` / ``IntegerRange`` and call the
@@ -8,77 +10,24 @@ Nothing here imports rclpy: the nodes turn :class:`ParamSpec` rows into
 
 from __future__ import annotations
 
-import math
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..core.plant import PlantFileError, PlantParams
-from ..core.types import PlanningConfig
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One declared parameter.
-
-    Attributes:
-        kind: ``float``, ``int``, ``bool``, ``str`` or ``str_list``.
-        range: inclusive ``(lo, hi)`` for numbers (a ROS FloatingPointRange/IntegerRange).
-        read_only: fixed after start-up (changing it needs a restart).
-    """
-
-    name: str
-    default: Any
-    description: str
-    kind: str
-    range: tuple[float, float] | None = None
-    read_only: bool = True
-
-
-_I32 = 2**31 - 1
-
-PLANNER_PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("plant_file", "paper", "plant YAML/.map file, or a shipped plant name", "str"),
-    ParamSpec("solver", "sa", "solver backend or 'conventional'; can change while running",
-              "str", read_only=False),
-    ParamSpec("backup_solver", "greedy", "backend used when the solver fails ('' none)",
-              "str", read_only=False),
-    ParamSpec("dt_s", 1.0, "time step (s); cells are speed x dt long", "float", (0.01, 10.0)),
-    ParamSpec("period_s", 3.0, "control period T (s)", "float", (0.01, 600.0)),
-    ParamSpec("horizon_s", 5.0, "planning horizon H (s)", "float", (0.01, 600.0)),
-    ParamSpec("safety_distance_m", 0.0, "safety distance (m); 0: the plant file's", "float",
-              (0.0, 100.0)),
-    ParamSpec("priority_rule", False, "the paper's 'Gurobi +' rule: more followers first",
-              "bool"),
-    ParamSpec("time_limit_s", 1.0, "solver time limit per cycle (s)", "float",
-              (0.001, 600.0), read_only=False),
-    ParamSpec("deadline_s", 2.0, "wall-clock deadline of a solve (s); then fall back",
-              "float", (0.001, 600.0), read_only=False),
-    ParamSpec("seed", 0, "base seed; cycle c uses seed + c", "int", (0, _I32)),
-    ParamSpec("stale_after_s", 2.0, "an AGV state older than this is stale: a fixed "
-              "obstacle (s); younger ones are predicted along the AGV's last command, which "
-              "stays valid command_validity_s - period_s beyond the next cycle", "float",
-              (0.001, 600.0), read_only=False),
-    ParamSpec("off_plant_tolerance_m", 0.5, "a pose farther than this from every lane cell "
-              "is off the plant (m)", "float", (0.001, 100.0), read_only=False),
-    ParamSpec("command_validity_s", 0.0, "RouteCommand.valid_for (s); 0: the horizon",
-              "float", (0.0, 600.0), read_only=False),
-    ParamSpec("late_tolerance_s", 0.25, "a plan finished more than this (node clock s) "
-              "after its cycle instant is not published: the AGVs have moved on and keep "
-              "their previous commands", "float", (0.0, 600.0), read_only=False),
-    ParamSpec("state_sync_timeout_s", 0.5, "at a cycle, wait up to this (wall s) for every "
-              "live AGV's state of that instant", "float", (0.0, 10.0), read_only=False),
-    ParamSpec("agv_ids", [], "AGVs to plan for; empty: the plant file's fleet", "str_list"),
-    ParamSpec("require_all_agvs", True, "move nobody until every AGV in agv_ids has reported "
-              "once (an AGV never seen could be anywhere)", "bool", read_only=False),
-    ParamSpec("agv_topic_prefix", "/agv", "topics are <prefix>/<id>/state|route_command",
-              "str"),
-    ParamSpec("frame_id", "map", "frame of poses and waypoints", "str"),
-    ParamSpec("zone_radius_m", 3.5, "intersection zone radius of 'conventional' (m)", "float",
-              (0.0, 100.0)),
+from ..control.params import (  # noqa: F401  (the planner's, for the nodes)
+    _I32,
+    PLANNER_PARAMS,
+    ParamSpec,
+    PlannerNodeConfig,
+    check_agv_ids,
+    planner_config_from_params,
+    read_params,
+    solver_refusal,
 )
+from ..core.plant import PlantFileError
+from ..core.plant_files import find_plant
 
 MOCK_AGV_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("plant_file", "paper", "plant YAML/.map file, or a shipped plant name", "str"),
@@ -141,11 +90,6 @@ MONITOR_PARAMS: tuple[ParamSpec, ...] = (
               "str"),
 )
 
-
-# ---------------------------------------------------------------------------------------------
-# Plant files
-
-
 def resolve_plant_file(name: str) -> Path:
     """A plant file path: an existing path, a shipped plant name (``paper``), or one in the
     package's share directory of a ROS install (ament index).
@@ -153,8 +97,6 @@ def resolve_plant_file(name: str) -> Path:
     Raises:
         PlantFileError: not found anywhere (the message says where it looked).
     """
-    from ..cli import find_plant
-
     try:
         return find_plant(name)
     except PlantFileError:
@@ -173,195 +115,6 @@ def resolve_plant_file(name: str) -> Path:
     raise PlantFileError(
         name, "file", f"not found (looked in the working directory, the package's "
         f"config/plants and {sys.prefix}/share); give a path or a shipped name like 'paper'"
-    )
-
-
-# ---------------------------------------------------------------------------------------------
-# Validation helpers (value and fix in every message)
-
-
-def _get(values: Mapping[str, Any], spec: ParamSpec) -> Any:
-    v = values.get(spec.name, spec.default)
-    if v is None:  # an uninitialised string array
-        v = spec.default
-    where = f"parameter '{spec.name}'"
-    if spec.kind == "float":
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise TypeError(f"{where} must be a finite number, got {v!r}")
-        v = float(v)
-    elif spec.kind == "int":
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise TypeError(f"{where} must be an integer, got {v!r}")
-    elif spec.kind == "bool":
-        if not isinstance(v, bool):
-            raise TypeError(f"{where} must be true or false, got {v!r}")
-    elif spec.kind == "str":
-        if not isinstance(v, str):
-            raise TypeError(f"{where} must be a string, got {v!r}")
-    elif spec.kind == "str_list":
-        if isinstance(v, str) or not isinstance(v, Sequence) or not all(
-            isinstance(s, str) for s in v
-        ):
-            raise TypeError(f"{where} must be a list of strings, got {v!r}")
-        v = tuple(v)
-    if spec.range is not None:
-        lo, hi = spec.range
-        if not lo <= v <= hi:
-            raise ValueError(f"{where} = {v!r} is out of range [{lo}, {hi}]")
-    return v
-
-
-def read_params(specs: Sequence[ParamSpec], values: Mapping[str, Any]) -> dict[str, Any]:
-    """Type- and range-checked values for ``specs`` (defaults filled in).
-
-    Raises:
-        TypeError, ValueError: naming the parameter and the bad value.
-    """
-    unknown = set(values) - {s.name for s in specs}
-    if unknown:
-        raise ValueError(
-            f"unknown parameter(s) {sorted(unknown)}; known: {[s.name for s in specs]}"
-        )
-    return {s.name: _get(values, s) for s in specs}
-
-
-def check_agv_ids(ids: Sequence[str], where: str = "agv_ids") -> tuple[str, ...]:
-    """AGV ids must be non-empty, unique and usable in a topic name."""
-    out = []
-    for a in ids:
-        if not a or not all(c.isalnum() or c == "_" for c in a) or a[0].isdigit():
-            raise ValueError(
-                f"{where}: {a!r} is not a valid AGV id; use letters, digits and '_' and start "
-                "with a letter (it becomes part of a topic name)"
-            )
-        if a in out:
-            raise ValueError(f"{where}: duplicate AGV id {a!r}")
-        out.append(a)
-    return tuple(out)
-
-
-def solver_refusal(name: str) -> str:
-    """Why ``name`` cannot be used as the planner's solver ('' when it can).
-
-    Unknown names list the known ones; known but unavailable backends give the backend's
-    reason (not installed, no licence, ...).
-    """
-    from ..control.factory import controller_names
-    from ..solvers.registry import availability
-
-    known = controller_names()
-    if name not in known:
-        return f"unknown solver {name!r}; known: {', '.join(known)}"
-    if name == "conventional":
-        return ""
-    try:
-        av = availability(name)
-    except Exception as exc:  # a backend whose import itself fails
-        return f"solver {name!r} is unavailable: {exc}"
-    if not av:
-        return f"solver {name!r} is unavailable here: {av.reason}"
-    return ""
-
-
-# ---------------------------------------------------------------------------------------------
-# Planner
-
-
-@dataclass(frozen=True)
-class PlannerNodeConfig:
-    """Everything the planner node needs, frozen (units in the names).
-
-    ``command_validity_s`` is already resolved (0 in the parameter means the horizon).
-    """
-
-    plant_file: str
-    solver: str
-    backup_solver: str
-    planning: PlanningConfig
-    time_limit_s: float
-    deadline_s: float
-    seed: int
-    stale_after_s: float
-    off_plant_tolerance_m: float
-    command_validity_s: float
-    late_tolerance_s: float
-    state_sync_timeout_s: float
-    agv_ids: tuple[str, ...]
-    require_all_agvs: bool
-    agv_topic_prefix: str
-    frame_id: str
-    zone_radius_m: float
-
-
-def planner_config_from_params(values: Mapping[str, Any],
-                               plant_params: PlantParams = PlantParams(),
-                               fleet_ids: Sequence[str] = ()) -> PlannerNodeConfig:
-    """Validate the planner's parameter values and freeze them.
-
-    Args:
-        values: parameter name → value (missing ones take their defaults).
-        plant_params: the plant file's speed and safety distance.
-        fleet_ids: the plant file's fleet, used when ``agv_ids`` is empty.
-
-    Raises:
-        TypeError, ValueError: with the parameter, the bad value and the fix. The solver
-            name is checked for being known here; availability is :func:`solver_refusal`.
-    """
-    p = read_params(PLANNER_PARAMS, values)
-    from ..control.factory import controller_names
-
-    known = controller_names()
-    if p["solver"] not in known:
-        raise ValueError(f"parameter 'solver' = {p['solver']!r} is unknown; known: "
-                         f"{', '.join(known)}")
-    if p["backup_solver"] and p["backup_solver"] not in known:
-        raise ValueError(f"parameter 'backup_solver' = {p['backup_solver']!r} is unknown; "
-                         f"use '' for none or one of: {', '.join(known)}")
-    if p["backup_solver"] == "conventional":
-        raise ValueError("parameter 'backup_solver' cannot be 'conventional' (it is not a "
-                         "solver backend); use e.g. 'greedy'")
-    safety = p["safety_distance_m"] or plant_params.safety_distance_m
-    try:
-        planning = PlanningConfig(dt_s=p["dt_s"], speed_mps=plant_params.speed_mps,
-                                  horizon_s=p["horizon_s"], period_s=p["period_s"],
-                                  safety_distance_m=safety, priority_rule=p["priority_rule"])
-    except ValueError as exc:
-        raise ValueError(f"planner parameters: {exc}") from None
-    if p["time_limit_s"] > p["deadline_s"]:
-        raise ValueError(
-            f"parameter 'time_limit_s' = {p['time_limit_s']} exceeds 'deadline_s' = "
-            f"{p['deadline_s']}: the solver would always miss its deadline; lower "
-            "time_limit_s or raise deadline_s"
-        )
-    if p["deadline_s"] > p["period_s"]:
-        raise ValueError(
-            f"parameter 'deadline_s' = {p['deadline_s']} exceeds 'period_s' = "
-            f"{p['period_s']}: a plan must be ready before the next cycle"
-        )
-    validity = p["command_validity_s"] or planning.horizon_s
-    if validity < planning.period_s or validity > planning.horizon_s + 1e-9:
-        raise ValueError(
-            f"parameter 'command_validity_s' = {validity} must lie in [period_s, horizon_s] = "
-            f"[{planning.period_s}, {planning.horizon_s}]: a command must last until the next "
-            "one and not beyond what was planned"
-        )
-    ids = p["agv_ids"] or tuple(fleet_ids)
-    ids = check_agv_ids(ids, "parameter 'agv_ids'")
-    if not ids:
-        raise ValueError("no AGVs: set parameter 'agv_ids' or use a plant file with a fleet")
-    if not p["agv_topic_prefix"].startswith("/"):
-        raise ValueError(f"parameter 'agv_topic_prefix' = {p['agv_topic_prefix']!r} must "
-                         "start with '/'")
-    return PlannerNodeConfig(
-        plant_file=p["plant_file"], solver=p["solver"], backup_solver=p["backup_solver"],
-        planning=planning, time_limit_s=p["time_limit_s"], deadline_s=p["deadline_s"],
-        seed=p["seed"], stale_after_s=p["stale_after_s"],
-        off_plant_tolerance_m=p["off_plant_tolerance_m"], command_validity_s=validity,
-        late_tolerance_s=p["late_tolerance_s"],
-        state_sync_timeout_s=p["state_sync_timeout_s"], agv_ids=ids,
-        require_all_agvs=p["require_all_agvs"],
-        agv_topic_prefix=p["agv_topic_prefix"].rstrip("/"), frame_id=p["frame_id"],
-        zone_radius_m=p["zone_radius_m"],
     )
 
 

@@ -7,8 +7,8 @@ import math
 from agv_fleet_msgs.msg import AgvState, PlannerStatus, RouteCommand, Task, TimedWaypoint
 from builtin_interfaces.msg import Duration, Time
 
+from ..control.messages import CommandSpec, StateReport, TaskSpec, WaypointSpec
 from .agv_logic import AgvStateSpec
-from .planner_logic import CommandSpec, StateReport, TaskSpec, WaypointSpec
 
 
 def time_to_s(t) -> float:
@@ -105,7 +105,7 @@ def status_msg(*, stamp_s: float, cycle: int, backend: str, solve_time_s: float,
                agv_count: int, stale_agvs, message: str, inputs=(),
                cycle_instant_s: float = 0.0) -> PlannerStatus:
     """``inputs``: (AGV, newest state stamp or None, task id) per AGV, see
-    :class:`~.planner_logic.SnapshotResult`."""
+    :class:`~agv_fleet_manager.control.tracking.SnapshotResult`."""
     m = PlannerStatus()
     m.header.stamp = s_to_time(stamp_s)
     m.header.frame_id = ""

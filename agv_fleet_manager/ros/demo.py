@@ -30,6 +30,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..control.params import add_cli_options, cli_planner_values
 from . import env as ros_env
 
 
@@ -127,7 +128,8 @@ def prepare_run(domain_id: int | None, log_dir: str | None, prefix: str
     return env, logs
 
 
-def _pf(name: str) -> list[str]:
+def params_file_args(name: str) -> list[str]:
+    """``--params-file FILE`` for node ``name``'s shipped parameters file, or nothing."""
     f = ros_env.params_file(name)
     return ["--params-file", str(f)] if f else []
 
@@ -157,19 +159,19 @@ def start_nodes(fleet: Fleet, env: dict, *, plant: str, agv_ids: list[str], solv
     returns the monitor (JSON lines on its stdout, commands on its stdin)."""
     sim = ros_params(use_sim_time=True, plant_file=plant)
     mon = fleet.start("fleet_monitor", ros_env.node_command(
-        "monitor_node", *_pf("fleet_monitor"), *sim,
+        "monitor_node", *params_file_args("fleet_monitor"), *sim,
         *ros_params(duration_s=float(duration_s), emit_states=emit_states,
                     **(monitor_params or {}))), env, pipe=True)
     for g in agv_groups(agv_ids, agvs_per_process):
         name = f"mock_agv_{g[0]}" if len(g) == 1 else f"mock_agvs_{g[0]}_{g[-1]}"
         fleet.start(name, ros_env.node_command(
-            "mock_agv_node", "-r", f"__node:={name}", *_pf("mock_agv"), *sim,
+            "mock_agv_node", "-r", f"__node:={name}", *params_file_args("mock_agv"), *sim,
             *ros_params(agv_ids=g)), env)
     fleet.start("task_dispatcher", ros_env.node_command(
-        "task_dispatcher_node", *_pf("task_dispatcher"), *sim,
+        "task_dispatcher_node", *params_file_args("task_dispatcher"), *sim,
         *ros_params(seed=seed, **(dispatcher_params or {}))), env)
     fleet.start("planner", ros_env.node_command(
-        "planner_node", *_pf("planner"), *sim,
+        "planner_node", *params_file_args("planner"), *sim,
         *ros_params(solver=solver, seed=seed, **(planner_params or {}))), env)
     return mon
 
@@ -180,7 +182,7 @@ def start_clock(fleet: Fleet, env: dict, *, plant: str, n_sim_nodes: int, step_s
     cp = {"plant_file": plant, "step_s": float(step_s), "sync_period_s": float(period_s),
           "expected_clock_subscribers": n_sim_nodes, **(clock_params or {})}
     return fleet.start("sim_clock", ros_env.node_command(
-        "sim_clock_node", *_pf("sim_clock"), *ros_params(**cp)), env)
+        "sim_clock_node", *params_file_args("sim_clock"), *ros_params(**cp)), env)
 
 
 def wait_event(lines: JsonLines, fleet: Fleet, pred, timeout_s: float, what: str,
@@ -217,8 +219,9 @@ def run_demo(*, plant: str = "paper", solver: str = "sa", duration_s: float = 10
              step_s: float = 0.5, agvs_per_process: int = 1, seed: int = 0,
              domain_id: int | None = None, figure: str | None = None,
              log_dir: str | None = None, timeout_s: float = 3600.0,
-             progress=None) -> dict:
-    """Run the demo; returns the monitor's final report plus run facts.
+             progress=None, planner_params: dict | None = None) -> dict:
+    """Run the demo; returns the monitor's final report plus run facts. ``planner_params``:
+    more parameters of the planner node (name -> value).
 
     Raises:
         RuntimeError: ROS not importable, a node died, or no report within ``timeout_s``.
@@ -239,7 +242,7 @@ def run_demo(*, plant: str = "paper", solver: str = "sa", duration_s: float = 10
     try:
         mon = start_nodes(fleet, env, plant=str(plant_path), agv_ids=agv_ids, solver=solver,
                           duration_s=duration_s, agvs_per_process=agvs_per_process,
-                          seed=seed)
+                          seed=seed, planner_params=planner_params)
         lines = JsonLines(mon.popen.stdout)
         deadline = time.monotonic() + timeout_s
         wait_event(lines, fleet, lambda e: e.get("event") == "watching", timeout_s,
@@ -319,6 +322,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--log-dir", default=None, help="folder for the nodes' logs")
     ap.add_argument("--timeout", type=float, default=3600.0, help="give up after (wall s)")
     ap.add_argument("--json", action="store_true", help="print the report as JSON")
+    add_cli_options(ap.add_argument_group("planner (the planner node's parameters of the same "
+                                          "names)"))
     return ap
 
 
@@ -335,7 +340,8 @@ def main(argv=None) -> int:
                      step_s=args.step, agvs_per_process=args.agvs_per_process,
                      seed=args.seed, domain_id=args.domain_id, figure=args.figure,
                      log_dir=args.log_dir, timeout_s=args.timeout,
-                     progress=None if args.json else progress)
+                     progress=None if args.json else progress,
+                     planner_params=cli_planner_values(args))
     except (RuntimeError, ValueError) as exc:
         print(f"agv-fleet-demo: error: {exc}", file=sys.stderr)
         return 2

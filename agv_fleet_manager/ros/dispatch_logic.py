@@ -10,8 +10,8 @@ from __future__ import annotations
 import random
 from collections.abc import Sequence
 
+from ..control.messages import TaskSpec
 from ..core.plant import Plant
-from .planner_logic import TaskSpec
 
 
 def loop_tasks(plant: Plant, agv_ids: Sequence[str] | None = None) -> list[TaskSpec]:

@@ -1,19 +1,23 @@
 """The ``planner`` node: AGV states and tasks in, one timed route per AGV out, every period.
 
-Wiring only; the logic is :mod:`.planner_logic`. Threads: the executor (``rclpy.spin``, main
+Wiring only: the brain is :class:`agv_fleet_manager.control.fleet.FleetManager` (route
+progress, coordination, the cycle with its deadline and fallbacks), the same object the
+simulator and bag replay drive. Threads: the executor (``rclpy.spin``, main
 thread) runs subscriptions, the timer and parameter callbacks, all short. The timer only
 hands the cycle's instant to the *cycle thread*, which waits (condition variable, bounded)
-for the AGVs' states of that instant, builds the snapshot, runs the controller on a worker
-with a deadline (:class:`PlanningCycle`), and publishes commands, status and diagnostics.
+for the AGVs' states of that instant, has the fleet manager plan the cycle (the controller on
+a worker with a deadline), and publishes commands, status and diagnostics.
 
 Topics (``/agv`` is ``agv_topic_prefix``): subscribes ``/agv/<id>/state`` (AgvState) and
 ``/tasks`` (Task); publishes ``/agv/<id>/route_command`` (RouteCommand),
 ``/planner/status`` (PlannerStatus) and ``/diagnostics`` (DiagnosticArray). QoS: see
 :mod:`agv_fleet_manager.ros`.
 
-Parameters: :data:`agv_fleet_manager.ros.config.PLANNER_PARAMS` (``solver``, ``time_limit_s``,
-``deadline_s``, ``stale_after_s``, ... may change while running; a change is validated
-first and refused with the reason).
+Parameters: :data:`agv_fleet_manager.control.params.PLANNER_PARAMS` (``solver`` — any
+registered backend, ``NAME+split`` too, or ``conventional`` —, ``backend_options``,
+``split_workers``, ``time_limit_s``, ``deadline_s``, ``stale_after_s``, ``detours`` and the
+coordination settings, ... may change while running; a change is validated first and
+refused with the reason).
 """
 
 from __future__ import annotations
@@ -28,7 +32,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
-from ..control.factory import make_controller
+from ..control.factory import make_fleet_manager, planner_controller
+from ..control.messages import InputProblem, build_commands, executed_working_rate
 from ..control.planner import RecedingHorizonPlanner
 from ..core.cells import CellGraph
 from ..core.plant import load_plant
@@ -41,13 +46,6 @@ from .config import (
     planner_config_from_params,
     resolve_plant_file,
     solver_refusal,
-)
-from .planner_logic import (
-    FleetTracker,
-    InputProblem,
-    PlanningCycle,
-    build_commands,
-    executed_working_rate,
 )
 
 
@@ -102,10 +100,9 @@ class PlannerNode(Node):
         if why:
             self.get_logger().error(f"{why}; each cycle will use the backup solver "
                                     f"{cfg.backup_solver!r}")
-        self.tracker = FleetTracker(self.cells, self.routes, cfg.agv_ids, cfg.planning,
-                                    cfg.off_plant_tolerance_m)
-        self.cycle_runner = PlanningCycle(self._factory(cfg.solver, cfg), self.cells,
-                                          cfg.planning)
+        self.manager = make_fleet_manager(cfg, self.plant, self.cells, self.routes,
+                                          self._factory(cfg.solver, cfg))
+        self.tracker = self.manager.tracker
         self.problems = ProblemLog(self.get_logger())
         prefix = cfg.agv_topic_prefix
         self._cmd_pubs = {a: self.create_publisher(RouteCommand, qos.command_topic(prefix, a),
@@ -144,10 +141,7 @@ class PlannerNode(Node):
     # -- controllers ----------------------------------------------------------------------
 
     def _make_controller(self, name: str, cfg: PlannerNodeConfig):
-        return make_controller(name, self.plant, self.cells, cfg.planning, seed=cfg.seed,
-                               time_limit_s=cfg.time_limit_s,
-                               backup=cfg.backup_solver or None,
-                               zone_radius_m=cfg.zone_radius_m)
+        return planner_controller(name, cfg, self.plant, self.cells)
 
     # -- callbacks (executor thread) ------------------------------------------------------
 
@@ -161,13 +155,13 @@ class PlannerNode(Node):
         except (TypeError, ValueError) as exc:
             self.problems.add(InputProblem("malformed", topic_agv, f"cannot read: {exc}"))
             return
-        p = self.tracker.update_state(report, topic_agv)
+        p = self.manager.report_state(report, topic_agv)
         if p is not None:
             self.problems.add(p)
 
     def _on_task(self, msg: Task) -> None:
         """Adopt a task (for a known AGV)."""
-        p = self.tracker.set_task(convert.task_spec_from_msg(msg))
+        p = self.manager.set_task(convert.task_spec_from_msg(msg))
         if p is not None:
             self.problems.add(p)
         else:
@@ -199,6 +193,13 @@ class PlannerNode(Node):
                 why = solver_refusal(p.value)
                 if why:
                     return SetParametersResult(successful=False, reason=why)
+        try:  # the backend takes these options (an unknown one is refused here)
+            cfg = planner_config_from_params(vals, self.plant.params, self._fleet_ids)
+            if cfg.solver != "conventional":
+                get_backend(cfg.solver, **cfg.solver_options(cfg.solver))
+        except (TypeError, ValueError) as exc:
+            return SetParametersResult(successful=False,
+                                       reason=f"solver {vals.get('solver')!r}: {exc}")
         return SetParametersResult(successful=True)
 
     def _apply_params(self, params) -> None:
@@ -208,9 +209,13 @@ class PlannerNode(Node):
                                          self.plant.params, self._fleet_ids)
         self.cfg = new
         self.tracker.off_plant_tolerance_m = new.off_plant_tolerance_m
-        if (new.solver, new.backup_solver, new.time_limit_s) != (
-                old.solver, old.backup_solver, old.time_limit_s):
-            self.cycle_runner.set_controller_factory(lambda cur, cfg=new: self._switch(cur, cfg))
+        if new.detours != old.detours:
+            self.manager.set_policy(new.detours)
+            self.get_logger().info(f"coordination rules: {new.detours}")
+        if (new.solver, new.backup_solver, new.time_limit_s, new.backend_options,
+                new.split_workers) != (old.solver, old.backup_solver, old.time_limit_s,
+                                       old.backend_options, old.split_workers):
+            self.manager.cycle.set_controller_factory(lambda cur, cfg=new: self._switch(cur, cfg))
             self.get_logger().info(f"solver {old.solver} -> {new.solver} (time limit "
                                    f"{new.time_limit_s} s) from the next cycle")
 
@@ -219,7 +224,7 @@ class PlannerNode(Node):
         if (isinstance(current, RecedingHorizonPlanner) and new.solver != "conventional"
                 and self._factory == self._make_controller):
             # same planner, new backend: it keeps its previous plan for its own fallback
-            current.set_backend(get_backend(new.solver))
+            current.set_backend(get_backend(new.solver, **new.solver_options(new.solver)))
             current.backup = (get_backend(new.backup_solver)
                               if new.backup_solver and new.backup_solver != new.solver
                               else None)
@@ -260,32 +265,29 @@ class PlannerNode(Node):
             self.problems.add(p)
         self._cycle += 1
         cycle = self._cycle
-        snap = self.tracker.snapshot(t, cycle, cfg.stale_after_s)
+        decision = self.manager.plan_cycle(t, cycle, stale_after_s=cfg.stale_after_s,
+                                           deadline_s=cfg.deadline_s,
+                                           require_all=cfg.require_all_agvs)
+        snap = decision.snapshot
         problems = self.problems.take()
         notes = list(snap.notes)
         if not synced:
             notes.append("some AGV states for this instant did not arrive in time")
         if self._overruns:
             notes.append(f"{self._overruns} cycle overrun(s) so far")
-        if not snap.snapshot.agvs:
+        if decision.outcome is None:
             self._publish_status(t, cycle, "", 0.0, 0.0, True, "no plan: no AGV has reported "
                                  "a usable state", 0.0, 0, snap.stale,
                                  self._message(0, problems, notes), inputs=snap.inputs,
                                  instant_s=t)
             return
-        if snap.missing and cfg.require_all_agvs:
-            out = self.cycle_runner.hold(
-                snap.snapshot, f"no state yet from {', '.join(snap.missing)}, whose position "
-                "is unknown (start it, fix its id, or remove it from 'agv_ids'; or set "
-                "require_all_agvs false)")
-        else:
-            out = self.cycle_runner.run(snap.snapshot, cfg.deadline_s)
+        out = decision.outcome
         plan = out.plan
         late = self._now_s() - t
         if late > cfg.late_tolerance_s:
             # The AGVs have moved on since t under their previous commands (still valid for at
             # least a period): publishing a plan for t would contradict where they are.
-            self.cycle_runner.discard()
+            self.manager.discard()
             why = (f"plan for t = {t:.3f} s ready {late:.3f} s late (> late_tolerance_s = "
                    f"{cfg.late_tolerance_s}); not published, the AGVs keep their previous "
                    "commands")
@@ -299,7 +301,7 @@ class PlannerNode(Node):
             self.get_logger().warning(f"cycle {cycle}: fallback: {out.fallback}")
         cmds = build_commands(plan, t, self.cells, cfg.planning.dt_s, cfg.command_validity_s,
                               cycle, cfg.frame_id)
-        self.tracker.note_commands(cmds)
+        self.manager.hand_out(plan, cmds)
         for c in cmds:
             pub = self._cmd_pubs.get(c.agv_id)
             if pub is not None:
@@ -354,7 +356,7 @@ class PlannerNode(Node):
         self._stop.set()
         self._wake.set()
         self._thread.join(timeout=5.0)
-        self.cycle_runner.shutdown()
+        self.manager.shutdown()
 
 
 def main(args=None) -> int:

@@ -1,6 +1,6 @@
 """The ``replay_driver`` node: feeds one planner epoch of a recorded bag to a live planner.
 
-Used by ``agv-fleet replay BAG --live`` (:func:`agv_fleet_manager.bags.replay.replay_live`),
+Used by ``agv-fleet replay BAG --live`` (:func:`agv_fleet_manager.ros.live_bags.replay_live`),
 which starts a fresh ``planner`` node (``use_sim_time``) and this node for each planner epoch
 of the bag. Lockstep, cycle by cycle: publish the recorded tasks and AGV states the recorded
 planner had heard by that cycle (:class:`~agv_fleet_manager.bags.replay.InputFeed`; the very

@@ -4,10 +4,14 @@ AGVs that cannot interact within the horizon are in different components of the 
 graph. Energy and objective add over components and no constraint crosses them, so for an
 exact backend the merged plan is as good as the monolithic optimum.
 
-With an exact inner backend (HiGHS, CP-SAT, Gurobi, ExactSolver), small components are solved
+:class:`DecomposingBackend` is a composite in dimod's sense (``dimod/core/composite.py``): it
+is given the child backend that solves each component and forwards to it; it does not look
+backends up by name (the registry builds ``NAME+split`` by building ``NAME`` and wrapping it).
+
+With an exact child backend (HiGHS, CP-SAT, Gurobi, ExactSolver), small components are solved
 first by an exact frontier dynamic programme in numpy, all at once (:mod:`.frontier`): one
 ILP model per component is mostly overhead at that size. The components it gives up on (too
-many states) and those above ``dp_max_agvs`` go to the inner backend, grouped into batches of
+many states) and those above ``dp_max_agvs`` go to the child backend, grouped into batches of
 similar total size and solved across worker processes when they are big enough to pay for it.
 """
 
@@ -15,6 +19,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
@@ -22,16 +27,17 @@ import numpy as np
 from .base import Backend, SolveResult, check_int, check_seed, check_time_limit, empty_result
 from .frontier import solve_components
 
-#: inner backends that prove optimality: for them the frontier DP gives the same optimum
+#: child backends (by name) that prove optimality: for them the frontier DP gives the same
+#: optimum
 EXACT_INNER = frozenset({"highs", "cpsat", "gurobi", "exact"})
 
 
 def _solve_batch(args):
-    """Worker: solve the sub-problems of one batch; returns local choices (picklable)."""
-    name, options, subs, time_limit_s, seed = args
-    from .registry import get_backend
+    """Worker: solve the sub-problems of one batch; returns local choices (picklable).
 
-    backend = get_backend(name, **options)
+    ``child`` is the pickled child backend, or a picklable factory that builds one."""
+    child, subs, time_limit_s, seed = args
+    backend = child if isinstance(child, Backend) else child()
     out = []
     for k, sub in enumerate(subs):
         res = backend.solve(sub, time_limit_s=time_limit_s,
@@ -47,47 +53,54 @@ def _share(t_end: float, parts: float) -> float:
 
 
 class DecomposingBackend(Backend):
-    """Wraps a registered backend: components solved separately, in parallel when large;
-    with an exact inner backend, small components by the frontier DP first.
+    """Wraps a child backend: components solved separately, in parallel when large; with an
+    exact child backend, small components by the frontier DP first.
 
     Args:
-        inner: registry name of the backend that solves each component.
+        child: the backend instance that solves each component (in this process).
         workers: worker processes (default: CPU count); 1 solves in this process.
         parallel_min_variables: below this many variables everything runs in-process.
-        inner_options: options for the inner backend.
         one_call_per_component: one solver call per component instead of a few batches
             (slower; for checking that batching changes nothing).
         dp_max_states: states per component at which the frontier DP gives a component up
-            to the inner backend; 0 turns the DP off. Default: 2048 for an exact inner
-            backend (:data:`EXACT_INNER`), 0 otherwise (a sampler is then measured as such).
+            to the child backend; 0 turns the DP off. Default: 2048 for an exact child
+            backend (``child.name`` in :data:`EXACT_INNER`), 0 otherwise (a sampler is then
+            measured as such).
         dp_max_agvs: larger components skip the DP.
+        child_factory: a picklable callable without arguments that builds a new backend
+            equal to ``child``, called in each worker process (the registry passes one that
+            builds it by name: a backend that has solved may hold an unpicklable solver
+            handle). Default: ``child`` itself is pickled to the workers.
+
+    Raises:
+        TypeError: ``child`` is not a :class:`~.base.Backend`.
+        ValueError: a ``dp_*`` option out of range.
     """
 
-    def __init__(self, inner: str = "highs", workers: int | None = None,
-                 parallel_min_variables: int = 20000, inner_options: dict | None = None,
-                 one_call_per_component: bool = False, dp_max_states: int | None = None,
-                 dp_max_agvs: int = 128):
+    def __init__(self, child: Backend, workers: int | None = None,
+                 parallel_min_variables: int = 20000, one_call_per_component: bool = False,
+                 dp_max_states: int | None = None, dp_max_agvs: int = 128,
+                 child_factory: Callable[[], Backend] | None = None):
         super().__init__()
-        from .registry import get_backend
-
+        if not isinstance(child, Backend):
+            raise TypeError(f"DecomposingBackend: child must be a Backend instance (e.g. "
+                            f"get_backend('highs')), got {child!r}")
+        self.child = child
+        self.child_factory = child_factory
+        self.name = f"{child.name}+split"
         if dp_max_states is None:
-            dp_max_states = 2048 if inner in EXACT_INNER else 0
-        check_int(f"{inner}+split", "dp_max_states", dp_max_states, minimum=0)
-        check_int(f"{inner}+split", "dp_max_agvs", dp_max_agvs, minimum=2)
+            dp_max_states = 2048 if child.name in EXACT_INNER else 0
+        check_int(self.name, "dp_max_states", dp_max_states, minimum=0)
+        check_int(self.name, "dp_max_agvs", dp_max_agvs, minimum=2)
         self.dp_max_states = int(dp_max_states)
         self.dp_max_agvs = int(dp_max_agvs)
-
-        self.inner_name = inner
-        self.inner_options = dict(inner_options or {})
-        self.inner = get_backend(inner, **self.inner_options)
-        self.name = f"{inner}+split"
         self.workers = max(1, workers or os.cpu_count() or 1)
         self.parallel_min_variables = parallel_min_variables
         self.one_call_per_component = one_call_per_component
         self._pool: ProcessPoolExecutor | None = None
 
     def availability(self):
-        return self.inner.availability()
+        return self.child.availability()
 
     def close(self):
         if self._pool is not None:
@@ -160,13 +173,14 @@ class DecomposingBackend(Backend):
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(self.workers)
             share = _share(t_end, len(subs) / self.workers)
-            jobs = [(self.inner_name, self.inner_options, [s], share,
-                     None if seed is None else (seed + k) % 2**32) for k, s in enumerate(subs)]
+            child = self.child_factory if self.child_factory is not None else self.child
+            jobs = [(child, [s], share, None if seed is None else (seed + k) % 2**32)
+                    for k, s in enumerate(subs)]
             results = [r[0] for r in self._pool.map(_solve_batch, jobs)]
         else:
             results = []
             for k, sub in enumerate(subs):
-                r = self.inner.solve(sub, time_limit_s=_share(t_end, len(subs) - k),
+                r = self.child.solve(sub, time_limit_s=_share(t_end, len(subs) - k),
                                      seed=None if seed is None else (seed + k) % 2**32)
                 results.append((r.choice, r.optimal, r.feasible, r.status))
         for group, sub, (local_choice, opt, feas, status) in zip(groups, subs, results):

@@ -3,10 +3,12 @@ registry imports no optional library; an unknown name is a ValueError listing th
 
 from __future__ import annotations
 
+import functools
 import importlib
 from dataclasses import dataclass
 
 from .base import Availability, Backend
+from .decompose import DecomposingBackend
 
 
 @dataclass(frozen=True)
@@ -52,32 +54,39 @@ register("greedy", "agv_fleet_manager.solvers.greedy", "GreedyBackend",
          "greedy in priority order from everyone holding (no optimisation; always feasible)")
 
 
-def backend_names() -> list[str]:
-    return sorted(_REGISTRY)
+SPLIT = "+split"
+
+
+def backend_names(split: bool = False) -> list[str]:
+    """Registered backend names, sorted; with ``split``, followed by every ``NAME+split``
+    form (each also a valid :func:`get_backend` name)."""
+    names = sorted(_REGISTRY)
+    return names + [n + SPLIT for n in names] if split else names
 
 
 def describe() -> dict[str, str]:
     return {n: e.doc for n, e in sorted(_REGISTRY.items())}
 
 
-SPLIT = "+split"
-
-
 def get_backend(name: str, **options) -> Backend:
     """A new backend instance by registry name.
 
-    ``NAME+split`` (e.g. ``highs+split``) solves each conflict component with backend NAME on
-    its own, in parallel worker processes for large problems (:mod:`.decompose`); options go
-    to :class:`~.decompose.DecomposingBackend`.
+    ``NAME+split`` (e.g. ``highs+split``) is backend NAME wrapped in a
+    :class:`~.decompose.DecomposingBackend`, which solves each conflict component on its
+    own, in parallel worker processes for large problems; ``inner_options`` (a dict) go to
+    NAME, the other options to the :class:`~.decompose.DecomposingBackend`.
 
     Raises:
         ValueError: unknown name (the message lists the known ones).
         TypeError: an option the backend does not take.
     """
     if isinstance(name, str) and name.endswith(SPLIT) and name[: -len(SPLIT)] in _REGISTRY:
-        from .decompose import DecomposingBackend
-
-        return DecomposingBackend(name[: -len(SPLIT)], **options)
+        base = name[: -len(SPLIT)]
+        inner_options = dict(options.pop("inner_options", None) or {})
+        # Workers build their own child by name: one that has solved may not pickle.
+        return DecomposingBackend(get_backend(base, **inner_options), **options,
+                                  child_factory=functools.partial(get_backend, base,
+                                                                  **inner_options))
     if not isinstance(name, str) or name not in _REGISTRY:
         raise ValueError(
             f"unknown solver backend {name!r}; known: {', '.join(backend_names())} "

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .cells import CellId
+from ..core.cells import CellId
 
 
 def region(successors, seeds, radius: int, num_cells: int) -> np.ndarray:

@@ -53,7 +53,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cells import CellGraph, CellId
+from ..core.cells import CellGraph, CellId
 
 
 @dataclass(frozen=True)

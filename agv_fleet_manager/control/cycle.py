@@ -1,0 +1,192 @@
+"""One planning cycle with a deadline: the controller runs on a worker thread, and whatever
+comes back is checked by an independent validator before it may be handed out; a late,
+failed or rejected plan falls back to the previous plan's remainder or to holding."""
+
+from __future__ import annotations
+
+import concurrent.futures
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..core.cells import CellGraph
+from ..core.types import FleetSnapshot, Plan, PlanningConfig
+from ..core.validator import PlanValidator
+
+
+@dataclass
+class CycleOutcome:
+    """A cycle's plan (always validated) and what happened."""
+
+    plan: Plan
+    fallback: str  # '' when the controller's own plan was used unchanged
+    solve_wall_s: float
+    requested: str  # name of the controller asked
+    validation_ok: bool
+    notes: list[str] = field(default_factory=list)
+
+
+class PlanningCycle:
+    """Runs ``controller.plan(snapshot)`` on a worker thread, waits at most the deadline, and
+    returns a plan that an independent validator accepts.
+
+    A solve that misses the deadline keeps running on its worker (threads cannot be killed);
+    until it ends, later cycles fall back at once. Fallbacks: the previous plan's remainder
+    (shifted to now) if it still validates, else everyone holds.
+
+    Args:
+        controller: anything with ``plan(FleetSnapshot) -> Plan`` and a ``name``.
+        cells, config: plant cells and planning parameters (for validation and fallbacks).
+    """
+
+    def __init__(self, controller, cells: CellGraph, config: PlanningConfig):
+        self.cells = cells
+        self.config = config
+        self.validator = PlanValidator(cells, config.safety_distance_m, config.speed_mps,
+                                       config.dt_s)
+        self._controller = controller
+        self._pending = None
+        self._lock = threading.Lock()
+        self._pool = self._new_pool()
+        self._busy: concurrent.futures.Future | None = None
+        self._previous: tuple[float, Plan] | None = None  # (plan time, plan) last returned
+        self._discarded: tuple[float, Plan] | None = None
+
+    @staticmethod
+    def _new_pool() -> concurrent.futures.ThreadPoolExecutor:
+        return concurrent.futures.ThreadPoolExecutor(max_workers=1,
+                                                     thread_name_prefix="planner-solve")
+
+    @property
+    def controller(self):
+        return self._controller
+
+    def set_controller(self, controller) -> None:
+        """Use ``controller`` from the next cycle on (thread-safe)."""
+        with self._lock:
+            self._pending = controller
+
+    def set_controller_factory(self, factory: Callable[[object], object]) -> None:
+        """From the next cycle on use ``factory(current_controller)``, called on the cycle's
+        thread (building a controller can take a while: never in a ROS callback)."""
+        with self._lock:
+            self._pending = _Factory(factory)
+
+    def shutdown(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+    def run(self, snapshot: FleetSnapshot, deadline_s: float) -> CycleOutcome:
+        with self._lock:
+            pending, self._pending = self._pending, None
+        switch_error = ""
+        if isinstance(pending, _Factory):
+            try:
+                pending = pending.fn(self._controller)
+            except Exception as exc:  # keep the current controller, say why
+                pending = None
+                switch_error = f"controller switch failed: {type(exc).__name__}: {exc}"
+        with self._lock:
+            if pending is not None:
+                self._controller = pending
+                if self._busy is not None and not self._busy.done():
+                    self._pool.shutdown(wait=False)  # abandon the stuck worker
+                    self._pool, self._busy = self._new_pool(), None
+            controller = self._controller
+        requested = getattr(controller, "name", type(controller).__name__)
+        t0 = time.perf_counter()
+        notes: list[str] = [switch_error] if switch_error else []
+        plan = None
+        why = ""
+        if self._busy is not None and not self._busy.done():
+            why = "the previous solve is still running past its deadline"
+        else:
+            self._busy = None
+            fut = self._pool.submit(controller.plan, snapshot)
+            try:
+                plan = fut.result(timeout=deadline_s)
+            except concurrent.futures.TimeoutError:
+                self._busy = fut
+                why = f"{requested} missed its deadline of {deadline_s:g} s"
+            except Exception as exc:  # a controller bug must not stop the fleet
+                why = f"{requested} failed: {type(exc).__name__}: {exc}"
+        solve_wall = time.perf_counter() - t0
+        fallback = ""
+        if plan is not None:
+            verdict = self._check(snapshot, plan)
+            if verdict is None:
+                fallback = plan.fallback
+            else:
+                why = f"validator rejected {requested}'s plan: {verdict}"
+                plan = None
+        if plan is None:
+            plan, used = self._fallback(snapshot)
+            fallback = f"{used}: {why}"
+            notes.append(fallback)
+        ok = plan.validation is not None and plan.validation.ok
+        self._discarded, self._previous = self._previous, (snapshot.time_s, plan)
+        return CycleOutcome(plan, fallback, solve_wall, requested, ok, notes)
+
+    def hold(self, snapshot: FleetSnapshot, why: str) -> CycleOutcome:
+        """Everyone holds this cycle (no solve), e.g. while an AGV's position is unknown."""
+        K = self.config.horizon_steps
+        start = np.array([a.cell for a in snapshot.agvs], dtype=np.int64)
+        traj = np.repeat(start[:, None], K + 1, axis=1)
+        v = self.validator.validate(snapshot, traj, allow_preexisting=True)
+        plan = self._as_plan(snapshot, traj, "hold", v)
+        self._discarded, self._previous = self._previous, (snapshot.time_s, plan)
+        return CycleOutcome(plan, f"hold in place: {why}", 0.0, "hold", v.ok, [why])
+
+    def discard(self) -> None:
+        """The last plan was not published (e.g. it came too late): the one before it is
+        what the AGVs follow, so fallbacks continue from that one."""
+        self._previous = self._discarded
+
+    def _check(self, snapshot: FleetSnapshot, plan: Plan) -> str | None:
+        """Why ``plan`` must not be published, or None."""
+        ids = tuple(a.agv_id for a in snapshot.agvs)
+        K = self.config.horizon_steps
+        traj = np.asarray(plan.trajectories)
+        if tuple(plan.agv_ids) != ids or traj.shape != (len(ids), K + 1):
+            return (f"plan is for {list(plan.agv_ids)} with shape {traj.shape}, snapshot has "
+                    f"{list(ids)} and {K + 1} steps")
+        emergency = bool(plan.info.get("emergency")) or (traj == traj[:, :1]).all()
+        verdict = self.validator.validate(snapshot, traj, allow_preexisting=emergency)
+        if not verdict.ok:
+            return verdict.summary()
+        plan.validation = verdict
+        return None
+
+    def _fallback(self, snapshot: FleetSnapshot) -> tuple[Plan, str]:
+        K, dt = self.config.horizon_steps, self.config.dt_s
+        ids = tuple(a.agv_id for a in snapshot.agvs)
+        start = np.array([a.cell for a in snapshot.agvs], dtype=np.int64)
+        if self._previous is not None:
+            t_prev, prev = self._previous
+            shift = int(round((snapshot.time_s - t_prev) / dt))
+            if tuple(prev.agv_ids) == ids and 0 < shift <= K:
+                rest = np.asarray(prev.trajectories)[:, shift:]
+                traj = np.concatenate([rest, np.repeat(rest[:, -1:], K + 1 - rest.shape[1],
+                                                       axis=1)], axis=1)
+                inactive_move = any(not a.active and (traj[i] != traj[i, 0]).any()
+                                    for i, a in enumerate(snapshot.agvs))
+                if (traj[:, 0] == start).all() and not inactive_move:
+                    v = self.validator.validate(snapshot, traj)
+                    if v.ok:
+                        return self._as_plan(snapshot, traj, "previous", v), (
+                            "previous plan's remainder")
+        traj = np.repeat(start[:, None], K + 1, axis=1)
+        v = self.validator.validate(snapshot, traj, allow_preexisting=True)
+        return self._as_plan(snapshot, traj, "hold", v), "hold in place"
+
+    def _as_plan(self, snapshot, traj, backend, verdict) -> Plan:
+        adv = (traj[:, 1:] != traj[:, :-1]).sum(axis=1)
+        return Plan(snapshot.cycle, tuple(a.agv_id for a in snapshot.agvs), traj, adv,
+                    float(adv.sum()), backend, "", verdict, {"total": 0.0})
+
+
+@dataclass(frozen=True)
+class _Factory:
+    fn: Callable[[object], object]

@@ -1,0 +1,322 @@
+"""The fleet manager: the one planning object that the simulator, the ROS ``planner`` node and
+bag replay all drive (DESIGN.md §5; as openTCS runs simulated and real vehicles through one
+kernel, and as pypibt's ``step()`` is its whole brain).
+
+It owns, for one fleet: each AGV's route progress (:class:`~.vehicle.Vehicle`; from state
+reports through :class:`~.tracking.FleetTracker`, or from exact cells in the simulator), its
+task route, the coordination rules (:class:`~.coordination.Coordinator`: detours, waiting
+priorities, standoffs, refuges, maneuvers), the controller that solves each cycle, and the
+arrival bookkeeping. Hosts give it inputs and take its decisions; it never reaches into them.
+
+Two ways in, one brain:
+
+* **Exact** (the simulator, lockstep): :meth:`FleetManager.place_on_route` /
+  :meth:`FleetManager.start_tasks`, then per time step :meth:`FleetManager.observe_step`
+  with every AGV's cell, and per cycle :meth:`FleetManager.snapshot` and
+  :meth:`FleetManager.decide`.
+* **Reports** (the node, bag replay): :meth:`FleetManager.report_state` and
+  :meth:`FleetManager.set_task` as messages arrive, per cycle
+  :meth:`FleetManager.cycle_snapshot`, the controller (on a worker with a deadline:
+  :class:`~.cycle.PlanningCycle`), and :meth:`FleetManager.adopt` of the plan handed out.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..core.cells import CellGraph
+from ..core.routes import RouteDatabase
+from ..core.types import AgvSnapshot, FleetSnapshot, Plan, PlanningConfig
+from .coordination import Coordinator
+from .cycle import CycleOutcome, PlanningCycle
+from .detours import DetourPolicy
+from .maneuver_rule import ManeuverRule
+from .messages import CommandSpec, InputProblem, StateReport, TaskSpec
+from .tasks import TaskSource
+from .tracking import FleetTracker, SnapshotResult
+from .vehicle import Vehicle
+
+
+@dataclass
+class CycleDecision:
+    """What :meth:`FleetManager.plan_cycle` decided: the snapshot it planned from (with who
+    was stale or missing, and why) and the cycle's outcome (None: no AGV to plan for)."""
+
+    snapshot: SnapshotResult
+    outcome: CycleOutcome | None
+
+
+class FleetManager:
+    """Route progress, coordination and planning for one fleet (see the module docstring).
+
+    Args:
+        cells: the discretised plant.
+        config: planning parameters.
+        controller: anything with ``plan(FleetSnapshot) -> Plan`` and a ``name`` (a
+            :class:`~.planner.RecedingHorizonPlanner` or the conventional controller).
+        agv_ids: the fleet, in snapshot order.
+        routes: route database (shared between hosts that have one).
+        detours: the coordination rules' policy; None turns them off (the paper's model:
+            one path per AGV).
+        tasks: where the next goal of an AGV that arrives comes from; None: it parks until
+            it is given a task (:meth:`set_task`, :meth:`assign_goal`).
+        off_plant_tolerance_m: a pose farther than this from every cell is off the plant.
+    """
+
+    def __init__(self, cells: CellGraph, config: PlanningConfig, controller,
+                 agv_ids: Sequence[str], *, routes: RouteDatabase | None = None,
+                 detours: DetourPolicy | None = None, tasks: TaskSource | None = None,
+                 off_plant_tolerance_m: float = 0.5):
+        self.cells, self.config = cells, config
+        self.routes = routes or RouteDatabase(cells)
+        self.tracker = FleetTracker(cells, self.routes, agv_ids, config, off_plant_tolerance_m)
+        self.vehicles: list[Vehicle] = list(self.tracker.tracks.values())
+        self.by_id = {v.agv_id: i for i, v in enumerate(self.vehicles)}
+        self.tasks = tasks
+        self.tasks_done = 0
+        self.arrivals: dict[str, float] = {}  # first time each AGV parked for good
+        self.last_arrival: dict[str, float] = {}  # latest time each came to rest at its goal
+        self.lookahead = self.tracker.lookahead
+        self._cell_node = {c: n for n, c in cells.node_cell.items()}
+        self.coordinator = (Coordinator(cells, config, detours, self.vehicles, self._arrive)
+                            if detours is not None else None)
+        self.cycle = PlanningCycle(controller, cells, config)
+
+    @property
+    def controller(self):
+        """The controller that plans each cycle."""
+        return self.cycle.controller
+
+    @property
+    def name(self) -> str:
+        return getattr(self.controller, "name", type(self.controller).__name__)
+
+    @property
+    def maneuver_stats(self) -> dict:
+        if self.coordinator is None:
+            return ManeuverRule().maneuver_stats  # none started
+        return self.coordinator.maneuver_stats
+
+    # -- exact inputs (the simulator) ----------------------------------------------------
+
+    def place_on_route(self, agv_id: str, route: str, start_node: str) -> None:
+        """AGV ``agv_id`` drives the plant's route ``route`` (a loop repeats), from
+        ``start_node``."""
+        v = self.vehicles[self.by_id[agv_id]]
+        path = self.routes.loop(route)
+        r = self.cells.plant.routes[route]
+        v.follow(path, 0 if r.loop else None, path.index(self.cells.node_cell[start_node]))
+        v.priority_route = bool(r.priority)
+
+    def start_tasks(self, starts: dict[str, str], time_s: float = 0.0) -> None:
+        """Each AGV of ``starts`` stands at its node and takes its first goal from
+        ``tasks``."""
+        for agv_id, node in starts.items():
+            v = self.vehicles[self.by_id[agv_id]]
+            v.follow((self.cells.node_cell[node],))
+            self._next_task(v, time_s)
+
+    def observe_step(self, cells_now: np.ndarray, time_s: float) -> np.ndarray:
+        """Every AGV's cell after one time step (exact; ``time_s`` is the step's end).
+
+        Returns which AGVs had a task during the step (before arrivals are processed).
+
+        Raises:
+            RuntimeError: an AGV moved to a cell that is not the next one of its route.
+        """
+        busy = np.array([v.has_task for v in self.vehicles], dtype=bool)
+        for i, v in enumerate(self.vehicles):
+            c = int(cells_now[i])
+            if c != v.cell:
+                ahead = v.path_ahead(2)
+                if len(ahead) < 2 or c != ahead[1]:
+                    raise RuntimeError(f"controller {self.name} moved {v.agv_id} off its "
+                                       f"route: {v.cell} -> {c}")
+                v.advance()
+                v.still_steps = 0
+            elif v.has_task:
+                v.still_steps += 1
+        for v in self.vehicles:
+            self._check_arrival(v, time_s)
+        return busy
+
+    # -- reports (the node, bag replay) --------------------------------------------------
+
+    def set_task(self, task: TaskSpec) -> InputProblem | None:
+        """Adopt ``task`` (a route, or stations to visit) for its AGV."""
+        with self.tracker.lock:
+            i = self.by_id.get(task.agv_id)
+            p = self.tracker.set_task(task)
+            if p is None and i is not None and self.vehicles[i].path is not None:
+                self.vehicles[i].done = False
+            return p
+
+    def report_state(self, r: StateReport, topic_agv: str | None = None
+                     ) -> InputProblem | None:
+        """Take an AGV's state report; returns the problem when it is unusable."""
+        with self.tracker.lock:
+            i = self.by_id.get(topic_agv or r.agv_id)
+            v = self.vehicles[i] if i is not None else None
+            before = (v.cell, v.stamp_s) if v is not None else None
+            p = self.tracker.update_state(r, topic_agv)
+            if p is None and v is not None and v.stamp_s == r.stamp_s and before[0] is not None:
+                steps = int(round((r.stamp_s - before[1]) / self.config.dt_s))
+                if v.cell != before[0]:
+                    v.still_steps = 0
+                elif v.has_task and steps > 0:
+                    v.still_steps += steps
+                if self.coordinator is not None:
+                    self._check_arrival(v, r.stamp_s)
+            return p
+
+    # -- the cycle ------------------------------------------------------------------------
+
+    def snapshot(self, cycle: int, time_s: float) -> FleetSnapshot:
+        """The fleet at ``time_s`` from exact positions (the simulator)."""
+        if self.coordinator is not None:
+            return self.coordinator.snapshot(cycle, time_s)
+        return FleetSnapshot(
+            tuple(AgvSnapshot(v.agv_id, v.path_ahead(self.lookahead), active=not v.done)
+                  for v in self.vehicles),
+            time_s=time_s, cycle=cycle)
+
+    def cycle_snapshot(self, now_s: float, cycle: int, stale_after_s: float
+                       ) -> SnapshotResult:
+        """The fleet at ``now_s`` from state reports: AGVs with fresh good data and a route
+        are planned (with the coordination rules, when on); stale or bad ones are fixed
+        obstacles; never-seen ones are left out (then the rules wait until all are seen)."""
+        base = self.tracker.snapshot(now_s, cycle, stale_after_s)
+        if self.coordinator is None or base.missing:
+            return base
+        with self.tracker.lock:
+            stale = set(base.stale)
+            fixed = frozenset(i for i, v in enumerate(self.vehicles)
+                              if v.agv_id in stale or v.path is None)
+            snap = self.coordinator.snapshot(cycle, now_s, fixed)
+            # loop routes are never re-routed: their entries stay the tracker's (which
+            # predicts a lagging AGV along its last command)
+            keep = fixed | {i for i, v in enumerate(self.vehicles) if v.loop}
+        entries = tuple(base.snapshot.agvs[i] if i in keep else a
+                        for i, a in enumerate(snap.agvs))
+        return replace(base, snapshot=FleetSnapshot(entries, time_s=now_s, cycle=cycle))
+
+    def plan_cycle(self, now_s: float, cycle: int, *, stale_after_s: float,
+                   deadline_s: float, require_all: bool = True) -> CycleDecision:
+        """One cycle from state reports: the snapshot, then the controller on the cycle's
+        worker with ``deadline_s`` (wall s), its plan checked by the validator, or a
+        fallback (:class:`~.cycle.PlanningCycle`). With ``require_all``, nobody moves while
+        an AGV has never reported (it could be anywhere). No plan when no AGV has reported a
+        usable state. Hand the plan out with :meth:`hand_out` (or :meth:`discard` it)."""
+        snap = self.cycle_snapshot(now_s, cycle, stale_after_s)
+        if not snap.snapshot.agvs:
+            return CycleDecision(snap, None)
+        if snap.missing and require_all:
+            out = self.cycle.hold(
+                snap.snapshot, f"no state yet from {', '.join(snap.missing)}, whose position "
+                "is unknown (start it, fix its id, or remove it from 'agv_ids'; or set "
+                "require_all_agvs false)")
+        else:
+            out = self.cycle.run(snap.snapshot, deadline_s)
+        return CycleDecision(snap, out)
+
+    def hand_out(self, plan: Plan, commands: Sequence[CommandSpec]) -> None:
+        """``plan`` was handed out as ``commands`` (what the AGVs were actually told)."""
+        self.adopt(plan)
+        self.tracker.note_commands(commands)
+
+    def discard(self) -> None:
+        """The cycle's plan was not handed out (ready too late): the AGVs follow the one
+        before, and fallbacks continue from that."""
+        self.cycle.discard()
+
+    def set_controller(self, controller) -> None:
+        """Use ``controller`` from the next cycle on."""
+        self.cycle.set_controller(controller)
+
+    def set_policy(self, detours: DetourPolicy | None) -> None:
+        """New coordination settings from the next cycle on (None: off). Turning them on
+        starts with fresh coordination state; a change keeps it."""
+        with self.tracker.lock:
+            if detours is None:
+                self.coordinator = None
+            elif self.coordinator is None:
+                self.coordinator = Coordinator(self.cells, self.config, detours,
+                                               self.vehicles, self._arrive)
+            else:
+                self.coordinator.policy = detours
+
+    def shutdown(self) -> None:
+        self.cycle.shutdown()
+
+    def decide(self, snapshot: FleetSnapshot) -> Plan:
+        """The controller's plan for ``snapshot`` (lockstep hosts), adopted."""
+        plan = self.controller.plan(snapshot)
+        self.adopt(plan)
+        return plan
+
+    def adopt(self, plan: Plan) -> None:
+        """The plan handed out: an AGV whose planned cells follow an offered detour takes it
+        as its route (coordination only)."""
+        if self.coordinator is None:
+            return
+        ids = tuple(v.agv_id for v in self.vehicles)
+        if tuple(plan.agv_ids) != ids:
+            return  # not a plan for the whole fleet (e.g. one built while some were missing)
+        with self.tracker.lock:
+            self.coordinator.adopt(np.asarray(plan.trajectories))
+
+    # -- arrivals -------------------------------------------------------------------------
+
+    def _check_arrival(self, v: Vehicle, time_s: float) -> None:
+        if v.maneuver is not None:
+            at_end = v.index == len(v.path) - 1 and v.cell == v.maneuver_home
+            if at_end and v.maneuver_arrived is None:
+                v.maneuver_arrived = time_s  # there, and stays
+            return
+        if v.loop or v.done or v.path is None:
+            return
+        # with detours, a detour may pass through its goal: there is there
+        if v.index == len(v.path) - 1 or (self.coordinator is not None
+                                          and v.path[v.index] == v.path[-1]):
+            if v.yield_to is not None:  # in its refuge: waits (standoff rule)
+                return
+            self._arrive(v, time_s)
+
+    def _arrive(self, v: Vehicle, time_s: float) -> None:
+        """A task-route AGV reached the end of its route: its goal."""
+        v.age_steps = 0
+        if v.aside:  # back at its goal after letting another pass
+            v.aside = False
+            v.pushed_by.clear()
+            v.park()
+            self.last_arrival[v.agv_id] = time_s
+            return
+        v.stale_steps = v.parked_steps = 0  # a fresh start for the next task (or parking)
+        self.tasks_done += 1
+        self._next_task(v, time_s)
+
+    def _next_task(self, v: Vehicle, time_s: float) -> None:
+        """Give an AGV standing at the end of its route its next route (or park it)."""
+        node = self._cell_node.get(v.cell)
+        goal = (self.tasks.next_goal(v.agv_id, node)
+                if self.tasks is not None and node is not None else None)
+        if goal is None:
+            v.park()
+            self.arrivals.setdefault(v.agv_id, time_s)
+            self.last_arrival[v.agv_id] = time_s
+            return
+        self.assign_goal(v.agv_id, goal, time_s)
+
+    def assign_goal(self, agv_id: str, goal: str, time_s: float = math.nan) -> None:
+        """Send AGV ``agv_id`` (standing on a plant node) to plant node ``goal``."""
+        v = self.vehicles[self.by_id[agv_id]]
+        path = self.routes.shortest(self._cell_node[v.cell], goal)
+        v.done = False
+        v.follow(path)
+        if len(path) == 1:  # already there
+            self.tasks_done += 1
+            self._next_task(v, time_s)

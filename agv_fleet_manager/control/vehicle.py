@@ -1,0 +1,117 @@
+"""One AGV as the fleet manager knows it: its task, where it is along its route, what it was
+last told, and the state of the coordination rules that concern it.
+
+A route is ``path`` (cells); from ``loop_start`` on it repeats (``None``: it ends at its
+last cell, the task's goal), so the AGV's cell is ``cell_at(index)`` with ``index`` only ever
+growing along one path. The coordination rules (:mod:`.coordination`) replace the path (a
+detour, a way to a refuge, a maneuver's part) and start again at index 0; the tracker
+(:mod:`.tracking`) moves ``index`` on from state reports, the simulator from its motion.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from ..core.cells import CellId
+from .messages import CommandSpec, InputProblem, TaskSpec
+
+
+@dataclass
+class Vehicle:
+    """Per-AGV state of :class:`~.fleet.FleetManager` (mutable; owned by it alone)."""
+
+    agv_id: str
+    # -- task and route progress
+    task: TaskSpec | None = None
+    path: tuple[CellId, ...] | None = None
+    loop_start: int | None = None
+    index: int = 0
+    cell: CellId | None = None  # last known cell (``cell_at(index)`` while on its path)
+    done: bool = False  # its task has ended and it parks where it is
+    priority_route: bool = False  # on a route with the circumference priority (conventional)
+    # -- tracking (state reports)
+    stamp_s: float = -math.inf  # stamp of the last good state
+    bad: InputProblem | None = None  # the latest report was unusable
+    heard_s: float = -math.inf  # stamp of the newest report of any kind (replay input)
+    task_problem: str = ""
+    command: CommandSpec | None = None  # the last command sent to it
+    # -- coordination (detours, standoffs, maneuvers; see .coordination)
+    still_steps: int = 0  # steps in a row it had a task and did not move
+    aside: bool = False  # moved off its goal to let another pass; on its way back
+    yield_to: int | None = None  # giving way (standoff rule): index of the AGV it yields to
+    yield_goal: int = -1  # the goal cell it resumes afterwards
+    yield_steps: int = 0
+    pen: tuple | None = None  # remembered penalised tree (goal, dist, next) and steps left
+    pen_left: int = 0
+    age_steps: int = 0  # steps since it last came to rest at a goal (standoff rule "age")
+    best_togo: float = math.inf  # least distance to its goal so far, and steps since then
+    no_progress_steps: int = 0
+    progress_goal: int = -1
+    pushed_by: set = field(default_factory=set)  # AGVs it left its goal for (standoff rule)
+    home_best: float = math.inf  # least distance to its own goal since it last had a new one
+    home_goal: int = -1
+    stale_steps: int = 0  # steps since then that it came no nearer (maneuver trigger)
+    parked_steps: int = 0  # steps at its goal since it last came back there
+    maneuver: object | None = None  # the coordinated maneuver it takes part in
+    maneuver_slot: int = -1  # its index among the maneuver's members
+    maneuver_home: int = -1  # the cell it heads for once the maneuver is over
+    maneuver_parked: bool = False  # was parked at its goal when the maneuver began
+    maneuver_arrived: float | None = None  # when it came to rest at its goal in the maneuver
+
+    @property
+    def loop(self) -> bool:
+        """Its route repeats (a fixed loop, or a looping station tour)."""
+        return self.loop_start is not None
+
+    @property
+    def has_task(self) -> bool:
+        return not self.done
+
+    def cell_at(self, i: int) -> CellId | None:
+        L = len(self.path)
+        if i < L:
+            return self.path[i]
+        if self.loop_start is None:
+            return None
+        return self.path[self.loop_start + (i - self.loop_start) % (L - self.loop_start)]
+
+    def path_ahead(self, n: int) -> tuple[CellId, ...]:
+        """The next ``n`` cells of its route from where it is (fewer where the route ends)."""
+        if self.path is None:
+            return () if self.cell is None else (self.cell,)
+        out = []
+        for k in range(n):
+            c = self.cell_at(self.index + k)
+            if c is None:
+                break
+            out.append(c)
+        return tuple(out)
+
+    @property
+    def at_end(self) -> bool:
+        """On a route that ends, at its last cell."""
+        return (self.path is not None and self.loop_start is None
+                and self.index >= len(self.path) - 1)
+
+    def follow(self, path: tuple[CellId, ...], loop_start: int | None = None,
+               index: int = 0) -> None:
+        """Take ``path`` as its route, standing at ``path[index]``."""
+        self.path, self.loop_start, self.index = tuple(path), loop_start, index
+        self.cell = self.cell_at(index)
+
+    def advance(self, k: int = 1) -> None:
+        """``k`` cells further along its route."""
+        self.index += k
+        self.cell = self.cell_at(self.index)
+
+    def park(self) -> None:
+        """Its task has ended: it stands where it is."""
+        self.done = True
+        self.follow((self.cell,))
+
+    def segments_ahead(self) -> int:
+        """Path segments from ``index`` on worth searching for the AGV (one full lap)."""
+        if self.loop_start is None:
+            return max(0, len(self.path) - 1 - self.index)
+        return len(self.path) - self.loop_start + max(0, self.loop_start - self.index)
