@@ -150,9 +150,13 @@ class FleetManager:
         """Adopt ``task`` (a route, or stations to visit) for its AGV."""
         with self.tracker.lock:
             i = self.by_id.get(task.agv_id)
+            v = self.vehicles[i] if i is not None else None
+            old = v.task if v is not None else None
             p = self.tracker.set_task(task)
-            if p is None and i is not None and self.vehicles[i].path is not None:
-                self.vehicles[i].done = False
+            if p is None and v is not None and v.path is not None and v.task is not old:
+                v.done = v.aside = False
+                if self.coordinator is not None:  # it may be there already
+                    self._check_arrival(v, v.stamp_s)
             return p
 
     def report_state(self, r: StateReport, topic_agv: str | None = None
