@@ -52,6 +52,9 @@ PLANNER_PARAMS: tuple[ParamSpec, ...] = (
               (0.0, 100.0)),
     ParamSpec("priority_rule", False, "the paper's 'Gurobi +' rule: more followers first",
               "bool"),
+    ParamSpec("merge_zones", True, "one AGV at a time on the approach of a merge or crossing "
+              "(off for grids at one cell of separation, where the (t, cell) resources cover "
+              "it: MovingAI maps)", "bool"),
     ParamSpec("time_limit_s", 1.0, "solver time limit per cycle (s)", "float",
               (0.001, 600.0), read_only=False),
     ParamSpec("deadline_s", 2.0, "wall-clock deadline of a solve (s); then fall back",
@@ -296,7 +299,8 @@ def planner_config_from_params(values: Mapping[str, Any],
     try:
         planning = PlanningConfig(dt_s=p["dt_s"], speed_mps=plant_params.speed_mps,
                                   horizon_s=p["horizon_s"], period_s=p["period_s"],
-                                  safety_distance_m=safety, priority_rule=p["priority_rule"])
+                                  safety_distance_m=safety, priority_rule=p["priority_rule"],
+                                  merge_zones=p["merge_zones"])
     except ValueError as exc:
         raise ValueError(f"planner parameters: {exc}") from None
     if p["time_limit_s"] > p["deadline_s"]:
