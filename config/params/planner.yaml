@@ -1,15 +1,19 @@
-# Planner node parameters (agv_fleet_manager/ros/config.py: PLANNER_PARAMS has ranges/docs).
+# Planner node parameters (agv_fleet_manager/control/params.py: PLANNER_PARAMS has ranges/docs).
 #   ros2 run agv_fleet_manager planner --ros-args --params-file config/params/planner.yaml
 planner:
   ros__parameters:
     plant_file: paper            # path, or a shipped plant name
-    solver: sa                   # any `agv-fleet backends` name, or conventional; changeable live
+    solver: sa                   # any `agv-fleet backends` name, NAME+split, or conventional;
+                                 # changeable live
+    backend_options: ''          # e.g. 'qpu.mock=true' or 'num_reads=128' (NAME.key: NAME only)
+    split_workers: 0             # worker processes of a NAME+split solver; 0 = its default
     backup_solver: greedy        # used when the solver fails or is unavailable ('' none)
     dt_s: 1.0                    # s; cells are speed x dt long (0.5 m on the paper plant)
     period_s: 3.0                # control period T, s
     horizon_s: 5.0               # planning horizon H, s (6 candidates per AGV)
     safety_distance_m: 0.0       # m; 0 = the plant file's (1.5 m)
     priority_rule: false         # the paper's "Gurobi +" rule
+    merge_zones: true            # one AGV at a time on a merge approach (off for MovingAI grids)
     time_limit_s: 1.0            # solver time limit per cycle, s
     deadline_s: 2.0              # wall-clock deadline of a solve, s, then fall back
     seed: 0
@@ -23,3 +27,12 @@ planner:
     agv_topic_prefix: /agv
     frame_id: map
     zone_radius_m: 3.5           # intersection zone of the conventional controller, m
+    # Coordination rules for AGVs on task routes (loop routes are never re-routed):
+    detours: true                # detours, move-aside, priorities, standoffs, maneuvers
+    stuck_steps: 2               # steps without moving before a way round is offered
+    move_aside: true             # a parked AGV may step aside for another
+    priority_by: age             # age (since it last reached a goal) or wait (since it moved)
+    wait_gain: 0.05              # priority per step of age or wait
+    maneuver_after_steps: 120    # no nearer its goal this long: a joint maneuver; 0 = never
+    maneuver_radius: 6           # a maneuver's region, cells around the ways home
+    maneuver_max_agents: 24      # AGVs in one maneuver at most
