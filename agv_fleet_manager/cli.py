@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from .control.params import add_cli_options
+from .core.blocks import check_blocks, find_blocks
 from .core.cells import CellGraph
 from .core.plant import PlantFileError, load_plant
 from .core.plant_files import find_plant
@@ -124,10 +125,22 @@ def cmd_plants_check(args) -> int:
             print(f"ERROR {exc}", file=sys.stderr)
             status = 1
             continue
-        print(f"OK {f}: plant {plant.name!r}, {plant.graph.number_of_nodes()} nodes, "
+        cfg = PlanningConfig(dt_s=args.dt, speed_mps=plant.params.speed_mps,
+                             safety_distance_m=plant.params.safety_distance_m,
+                             horizon_s=args.dt, period_s=args.dt)  # the separation counts
+        findings = check_blocks(plant, cells, cfg)
+        errors = [x for x in findings if x.level == "error"]
+        print(f"{'ERROR' if errors else 'OK'} {f}: plant {plant.name!r}, "
+              f"{plant.graph.number_of_nodes()} nodes, "
               f"{plant.graph.number_of_edges()} lanes, {len(plant.intersections())} "
               f"intersections, {len(plant.stations)} stations, {len(plant.routes)} routes, "
-              f"{len(plant.fleet)} AGVs, {cells.num_cells} cells of {cells.cell_length_m} m")
+              f"{len(plant.fleet)} AGVs, {cells.num_cells} cells of {cells.cell_length_m} m, "
+              f"{len(find_blocks(cells, cfg.min_separation_cells))} blocks (two-way "
+              "single-lane aisles and dead-end spurs)")
+        for x in findings:
+            print(f"  {x}")
+        if errors:
+            status = 1
     return status
 
 

@@ -38,6 +38,9 @@ class ConventionalController:
         if zr < 0:
             raise ValueError(f"zone_radius_m must be >= 0, got {zr}")
         self.zone_radius_cells = int(round(zr / c))
+        # the block rule's stop line must lie outside the intersection zones (fleet.py)
+        self.block_stop_cells = max(self.zone_radius_cells + 1,
+                                    config.min_separation_cells)
         ptr, idx = cells.balls(self.zone_radius_cells)
         self.zone_of = np.full(cells.num_cells, -1, dtype=np.int64)
         self.zone_cells: list[np.ndarray] = []

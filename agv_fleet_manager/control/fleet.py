@@ -22,15 +22,18 @@ Two ways in, one brain:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 
+from ..core.blocks import find_blocks
 from ..core.cells import CellGraph
 from ..core.routes import RouteDatabase
 from ..core.types import AgvSnapshot, FleetSnapshot, Plan, PlanningConfig
+from .blocks import BlockAllocation, BlockTable
 from .coordination import Coordinator
 from .cycle import CycleOutcome, PlanningCycle
 from .detours import DetourPolicy
@@ -65,12 +68,18 @@ class FleetManager:
         tasks: where the next goal of an AGV that arrives comes from; None: it parks until
             it is given a task (:meth:`set_task`, :meth:`assign_goal`).
         off_plant_tolerance_m: a pose farther than this from every cell is off the plant.
+        blocks: apply the block rule to the plant's two-way single-lane aisles and dead-end
+            spurs (:mod:`.blocks`: an AGV enters one only when it can leave it).
+        block_stop_cells: where an AGV waits for a block: this many cells before its entry
+            (default: the separation; a controller that reserves the cells round a branch
+            node, the conventional one, needs its zone radius in cells + 1).
     """
 
     def __init__(self, cells: CellGraph, config: PlanningConfig, controller,
                  agv_ids: Sequence[str], *, routes: RouteDatabase | None = None,
                  detours: DetourPolicy | None = None, tasks: TaskSource | None = None,
-                 off_plant_tolerance_m: float = 0.5):
+                 off_plant_tolerance_m: float = 0.5, blocks: bool = True,
+                 block_stop_cells: int | None = None):
         self.cells, self.config = cells, config
         self.routes = routes or RouteDatabase(cells)
         self.tracker = FleetTracker(cells, self.routes, agv_ids, config, off_plant_tolerance_m)
@@ -85,6 +94,17 @@ class FleetManager:
         self.coordinator = (Coordinator(cells, config, detours, self.vehicles, self._arrive)
                             if detours is not None else None)
         self.cycle = PlanningCycle(controller, cells, config)
+        # A block the horizon sees across is left to the route problem and the coordination
+        # rules: on grids (MovingAI maps) nearly every lane between junctions is a short
+        # two-way aisle, and the block rule there only costs throughput.
+        found = [b for b in (find_blocks(cells, config.min_separation_cells) if blocks else ())
+                 if len(b.cells) > config.horizon_steps or b.kind == "spur"]
+        found = [dataclasses.replace(b, block_id=i) for i, b in enumerate(found)]
+        if block_stop_cells is None:  # what the controller needs, if it says
+            block_stop_cells = getattr(controller, "block_stop_cells", None)
+        self.block_table = (BlockTable(found, cells, config, stop_cells=block_stop_cells)
+                            if found else None)
+        self.last_allocation: BlockAllocation | None = None
 
     @property
     def controller(self):
@@ -182,11 +202,11 @@ class FleetManager:
     def snapshot(self, cycle: int, time_s: float) -> FleetSnapshot:
         """The fleet at ``time_s`` from exact positions (the simulator)."""
         if self.coordinator is not None:
-            return self.coordinator.snapshot(cycle, time_s)
-        return FleetSnapshot(
+            return self._blocks(self.coordinator.snapshot(cycle, time_s))
+        return self._blocks(FleetSnapshot(
             tuple(AgvSnapshot(v.agv_id, v.path_ahead(self.lookahead), active=not v.done)
                   for v in self.vehicles),
-            time_s=time_s, cycle=cycle)
+            time_s=time_s, cycle=cycle))
 
     def cycle_snapshot(self, now_s: float, cycle: int, stale_after_s: float
                        ) -> SnapshotResult:
@@ -194,8 +214,10 @@ class FleetManager:
         are planned (with the coordination rules, when on); stale or bad ones are fixed
         obstacles; never-seen ones are left out (then the rules wait until all are seen)."""
         base = self.tracker.snapshot(now_s, cycle, stale_after_s)
-        if self.coordinator is None or base.missing:
+        if base.missing:
             return base
+        if self.coordinator is None:
+            return replace(base, snapshot=self._blocks(base.snapshot))
         with self.tracker.lock:
             stale = set(base.stale)
             fixed = frozenset(i for i, v in enumerate(self.vehicles)
@@ -206,7 +228,46 @@ class FleetManager:
             keep = fixed | {i for i, v in enumerate(self.vehicles) if v.loop}
         entries = tuple(base.snapshot.agvs[i] if i in keep else a
                         for i, a in enumerate(snap.agvs))
-        return replace(base, snapshot=FleetSnapshot(entries, time_s=now_s, cycle=cycle))
+        return replace(base, snapshot=self._blocks(FleetSnapshot(entries, time_s=now_s,
+                                                                 cycle=cycle)))
+
+    def _blocks(self, snap: FleetSnapshot) -> FleetSnapshot:
+        """The block rule: each path cut where the AGV would enter an aisle or spur it has
+        not been granted. The table sees each AGV's route further ahead than the snapshot
+        (to the block's exit); an entry that does not start the AGV's route (a lagging AGV
+        predicted along its command) is judged on what the snapshot shows."""
+        table = self.block_table
+        if table is None:
+            return snap
+        with self.tracker.lock:
+            # The rule binds AGVs on fixed routes, and every AGV when the coordination rules
+            # are off; those rules re-route the others round a head-on meeting themselves
+            # (and binding them too costs throughput: README "How it works").
+            ruled = {v.agv_id for v in self.vehicles
+                     if self.coordinator is None or v.loop}
+            if not ruled:
+                return snap
+            seen = self._block_view(snap, table.lookahead_cells)
+        prio = [a.agv_id for a in sorted(snap.agvs, key=lambda a: -a.priority)]
+        self.last_allocation = alloc = table.update(seen, prio)
+        cut = table.restrict(snap, alloc)
+        return FleetSnapshot(tuple(c if c.agv_id in ruled else a
+                                   for a, c in zip(snap.agvs, cut.agvs)),
+                             time_s=snap.time_s, cycle=snap.cycle)
+
+    def _block_view(self, snap: FleetSnapshot, n: int) -> list[AgvSnapshot]:
+        """Each AGV as the block table sees it: its route ``n`` cells ahead where the
+        snapshot's path starts it."""
+        seen = []
+        for a in snap.agvs:
+            v = self.vehicles[self.by_id[a.agv_id]]
+            k = len(a.path_ahead)
+            if a.active and k > 1 and v.path_ahead(k) == a.path_ahead:
+                seen.append(replace(a, path_ahead=v.path_ahead(max(n, k)), detours=(),
+                                    path_gains=()))
+            else:
+                seen.append(replace(a, detours=(), path_gains=()))
+        return seen
 
     def plan_cycle(self, now_s: float, cycle: int, *, stale_after_s: float,
                    deadline_s: float, require_all: bool = True) -> CycleDecision:

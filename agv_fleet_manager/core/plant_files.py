@@ -32,12 +32,14 @@ def find_plant(name: str) -> Path:
     p = Path(name)
     if p.exists():
         return p
-    stem = name if name.endswith("_plant") or name.endswith(".yaml") else f"{name}_plant"
-    stem = stem.removesuffix(".yaml")
+    stem = name.removesuffix(".yaml")
     roots = [Path(__file__).resolve().parents[2] / "config/plants",
              Path(sys.prefix) / "share/agv_fleet_manager/config/plants"]
     for root in roots:
-        f = root / f"{stem}.yaml"
-        if f.exists():
-            return f
-    raise PlantFileError(name, "file", "does not exist (and is not a shipped plant name)")
+        for f in (root / f"{stem}_plant.yaml", root / f"{stem}.yaml"):
+            if f.exists():
+                return f
+    shipped = sorted({f.stem.removesuffix("_plant") for root in roots if root.is_dir()
+                      for f in root.glob("*.yaml")})
+    raise PlantFileError(name, "file", "does not exist and is not a shipped plant name "
+                         f"({', '.join(shipped)})")
