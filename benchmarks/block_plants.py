@@ -7,7 +7,9 @@ tasks, for each controller. Measures and prints; never fails on a result.
         [--controllers conventional,highs]
         [--out out/results/block_plants.json]
 
-Through the ROS nodes the loop fleets run with ``agv-fleet demo --plant two_way_aisle``.
+With ``--ros`` the loop fleets also run through the ROS 2 nodes in separate processes
+(``agv-fleet demo``: planner node, mock AGVs, lockstep clock, the monitor's own safety
+check), for the same controllers.
 """
 
 from __future__ import annotations
@@ -57,11 +59,27 @@ def run(plant_name: str, controller: str, mode: str, duration_s: float, seed: in
             "wall_s": round(time.perf_counter() - t0, 1)}
 
 
+def run_ros(plant_name: str, controller: str, duration_s: float, seed: int) -> dict:
+    """The plant's loop fleet through the ROS nodes (``agv-fleet demo``)."""
+    from agv_fleet_manager.ros.demo import run_demo
+
+    r = run_demo(plant=plant_name, solver=controller, duration_s=duration_s, seed=seed,
+                 figure=str(Path("out/figures") / f"ros_{plant_name}_{controller}.png"))
+    return {"plant": plant_name, "controller": controller, "mode": "loops (ROS nodes)",
+            "seed": seed, "duration_s": duration_s,
+            "working_rate": round(r["working_rate"], 4), "collisions": r["collisions"],
+            "safety_violations": r["safety_violations"], "cycles": r["cycles"],
+            "fallbacks": r["fallbacks"], "processes": r["processes"],
+            "solve_latency_ms": {k: round(v, 2) for k, v in r["solve_latency_ms"].items()},
+            "wall_s": round(r["wall_s"], 1)}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=1000.0)
     ap.add_argument("--controllers", default="conventional,highs")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--ros", action="store_true", help="also through the ROS nodes")
     ap.add_argument("--out", default="out/results/block_plants.json")
     a = ap.parse_args()
     rows = []
@@ -75,6 +93,13 @@ def main() -> int:
                       f"collisions {r['collisions']}, deadlocks (60 s stops) {r['deadlocks']}, "
                       f"stuck at end {r['stuck_at_end']}, p99 {r['latency_ms']['p99']} ms",
                       flush=True)
+        if a.ros:
+            for ctl in a.controllers.split(","):
+                r = run_ros(plant, ctl, a.duration, a.seed)
+                rows.append(r)
+                print(f"{plant:>14} ROS loops {ctl:>12}: working {100 * r['working_rate']:5.1f} "
+                      f"%, collisions {r['collisions']}, safety violations "
+                      f"{r['safety_violations']}, fallbacks {r['fallbacks']}", flush=True)
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"machine": machine(), "command": " ".join(sys.argv),

@@ -184,6 +184,40 @@ def _scale(results: Path) -> list[str]:
     return L
 
 
+def _block_plants(results: Path) -> list[str]:
+    """Section "Two-way aisles and dead-end spurs" from block_plants.json
+    (benchmarks/block_plants.py)."""
+    f = results / "block_plants.json"
+    if not f.exists():
+        return []
+    d = json.loads(f.read_text())
+    L = ["## Two-way aisles and dead-end spurs (issue 13)", "",
+         "Plants whose loop routes share a two-way single-lane aisle "
+         "(`config/plants/two_way_aisle.yaml`: two loops drive a 10 m aisle in opposite "
+         "directions) or visit stations at the end of dead-end spurs "
+         "(`config/plants/station_spur.yaml`). Without the block rule every controller ended "
+         "with every AGV deadlocked (working rate 4-16 %). 'loops': the plant's fleet on its "
+         "loop routes; 'tasks': the same AGVs on random station-to-station tasks (coordination "
+         "rules on); 'ROS nodes': the loop fleet through the planner node, mock AGVs in "
+         "separate processes, the lockstep clock and the monitor's own safety check "
+         "(`agv-fleet demo`). 'stops' counts episodes of an AGV with a task not moving for "
+         "60 s (waiting its turn at a block counts); 'stuck' those still standing at the "
+         "end.", "",
+         "| plant | fleet | controller | working % | laps/h | tasks | collisions | stops | "
+         "stuck | p99 ms | wall s |",
+         "|---|---|---|--:|--:|--:|--:|--:|--:|--:|--:|"]
+    for r in d["runs"]:
+        ros = "ROS" in r["mode"]
+        p99 = (r["solve_latency_ms"] if ros else r["latency_ms"])["p99"]
+        L.append(f"| `{r['plant']}` | {r['mode']} | `{r['controller']}` | "
+                 f"{100 * r['working_rate']:.1f} | {r.get('laps_per_h', '-')} | "
+                 f"{r.get('tasks_done', '-')} | {r['collisions']} | {r.get('deadlocks', '-')} | "
+                 f"{r.get('stuck_at_end', '-')} | {p99} | {r['wall_s']} |")
+    L += ["", f"Plant time {d['duration_s']:.0f} s per run.", "", *_machine(d["machine"]),
+          f"- command: `.venv/bin/python {d['command']}`", ""]
+    return L
+
+
 def build(results: Path, figures: Path, md: Path) -> str:
     L = ["# Reproducing the paper's results",
          "",
@@ -250,6 +284,7 @@ def build(results: Path, figures: Path, md: Path) -> str:
             L += [f"![TTS and P0 against binaries]({_rel(f, md)})", ""]
     L += _scale(results)
     L += _movingai(results)
+    L += _block_plants(results)
     gifs = sorted(figures.glob("anim_*.gif"))
     if gifs:
         L += ["## Animations (the paper's supplementary movies)", "",
