@@ -89,3 +89,112 @@ def random_instance(seed: int, n_agvs: int, cols: int = 3, rows: int = 3, spacin
             continue
         return cells, snap, config
     return None
+
+
+# Test layers (markers registered in pytest.ini). Every test module has a layer; the tables
+# below name the tests of a module that belong elsewhere, and the slow ones (over about 2 s
+# here: `pytest --durations=0`). A slow test of a unit module leaves the unit layer, so that
+# `pytest -m unit` stays fast; a slow test of another layer stays in it and is also `slow`.
+# A name in the tables is a test function (every parametrisation) or one item (`name[id]`).
+LAYERS = ("unit", "logic", "sim", "dds", "bags")
+MODULE_LAYERS = {
+    "test_annealers.py": ("unit",),
+    "test_bags_io.py": ("bags",),
+    "test_bags_replay.py": ("bags",),
+    "test_benchmarks_quick.py": ("sim",),
+    "test_cli.py": ("unit",),
+    "test_decompose.py": ("unit",),
+    "test_detours.py": ("unit",),
+    "test_fleet.py": ("sim",),
+    "test_maneuver.py": ("unit",),
+    "test_params.py": ("unit",),
+    "test_planner.py": ("unit",),
+    "test_plant.py": ("unit",),
+    "test_problem.py": ("unit",),
+    "test_property.py": ("unit",),
+    "test_ros_blocks.py": ("dds",),
+    "test_ros_integration.py": ("dds",),
+    "test_ros_logic.py": ("logic",),
+    "test_sim.py": ("sim",),
+    "test_solvers.py": ("unit",),
+    "test_structure.py": ("unit",),
+    "test_validator.py": ("unit",),
+    "test_warehouse.py": ("unit",),
+}
+TEST_LAYERS = {
+    "test_bags_replay.py": {
+        "test_live_replay_gives_safe_plans": ("bags", "dds"),
+        "test_record_sqlite3_then_replay": ("bags", "dds"),
+    },
+    "test_cli.py": {"test_simulate_json": ("sim",)},
+    "test_detours.py": {
+        name: ("sim",) for name in (
+            "test_head_on_standoff_in_two_way_corridor_is_resolved",
+            "test_without_detours_the_standoff_stays",
+            "test_parked_agv_on_the_path_moves_aside_and_returns",
+            "test_parked_agv_is_bypassed_on_a_loop",
+            "test_lifelong_two_way_warehouse_keeps_finishing_tasks",
+            "test_agv_back_from_giving_way_does_not_push_out_the_one_it_gave_way_to",
+            "test_movingai_one_shot_small_all_reach_with_detours",
+            "test_movingai_lifelong_mode_keeps_finishing_tasks",
+        )
+    },
+    "test_maneuver.py": {
+        "test_maneuver_resolves_knots_in_the_simulator": ("sim",),
+        "test_an_agv_pushed_out_of_its_goal_again_and_again_counts_the_time_away": ("sim",),
+    },
+    "test_warehouse.py": {"test_lifelong_and_one_shot": ("sim",)},
+}
+SLOW = {
+    "test_bags_replay.py": {"test_live_replay_gives_safe_plans",
+                            "test_record_sqlite3_then_replay"},
+    # the three that share the module's benchmark run (its fixture, about 3 s)
+    "test_benchmarks_quick.py": {"test_working_rates_json", "test_tts_json",
+                                 "test_figures_and_page"},
+    "test_detours.py": {"test_qubo_ground_state_is_ilp_optimum_with_negative_gains[1]",
+                        "test_lifelong_two_way_warehouse_keeps_finishing_tasks",
+                        "test_movingai_one_shot_small_all_reach_with_detours"},
+    "test_problem.py": {"test_qubo_ground_state_equals_ilp_optimum[1]",
+                        "test_qubo_ground_state_equals_ilp_optimum[4]",
+                        "test_qubo_ground_state_equals_ilp_optimum[5]"},
+    "test_property.py": {"test_every_backend_plan_passes_the_validator"},
+    "test_ros_blocks.py": {"test_two_way_aisle_keeps_moving_through_the_nodes"},
+    "test_ros_integration.py": {"test_every_agv_receives_commands_and_moves",
+                                "test_killing_the_planner_stops_every_agv_within_its_"
+                                "command_validity"},
+}
+
+
+def _named(table: dict, item):
+    """The entry of ``table`` for this item: by item name (with its parameters), else by
+    test function."""
+    if item.name in table:
+        return table[item.name]
+    return table.get(getattr(item, "originalname", item.name))
+
+
+def _in(names: set, item) -> bool:
+    return item.name in names or getattr(item, "originalname", item.name) in names
+
+
+def pytest_collection_modifyitems(config, items):
+    """Put every test in its layer (before ``-m`` selects); a test module missing from
+    MODULE_LAYERS gets a warning (once) and no layer."""
+    unknown: set[str] = set()
+    for item in items:
+        module = item.path.name
+        if any(item.get_closest_marker(m) for m in (*LAYERS, "slow")):
+            continue  # marked in its file
+        layers = _named(TEST_LAYERS.get(module, {}), item) or MODULE_LAYERS.get(module)
+        if layers is None:
+            if module not in unknown:
+                unknown.add(module)
+                item.warn(pytest.PytestWarning(
+                    f"{module} has no test layer: add it to MODULE_LAYERS in test/conftest.py"))
+            continue
+        slow = _in(SLOW.get(module, set()), item)
+        if slow:
+            item.add_marker("slow")
+            layers = tuple(m for m in layers if m != "unit")
+        for m in layers:
+            item.add_marker(m)
