@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agv_fleet_manager.control.detours import DetourPolicy
 from agv_fleet_manager.control.factory import make_controller
 from agv_fleet_manager.core import CellGraph
-from agv_fleet_manager.core.warehouse import warehouse_plant
+from agv_fleet_manager.core.generators import warehouse_plant
 from agv_fleet_manager.sim.scenarios import separated_starts
 from agv_fleet_manager.sim.simulator import RandomGoals, Simulator
 from benchmarks.movingai import movingai_config

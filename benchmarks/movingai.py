@@ -38,7 +38,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agv_fleet_manager.control.detours import DetourPolicy  # noqa: E402
 from agv_fleet_manager.control.factory import make_controller  # noqa: E402
 from agv_fleet_manager.core import CellGraph, PlanningConfig  # noqa: E402
-from agv_fleet_manager.core.plant import PlantParams, load_movingai_map  # noqa: E402
+from agv_fleet_manager.core.movingai import load_movingai_map  # noqa: E402
+from agv_fleet_manager.core.plant_model import PlantParams  # noqa: E402
 from agv_fleet_manager.sim.scenarios import load_scen  # noqa: E402
 from agv_fleet_manager.sim.simulator import OneShot, RandomGoals, Simulator  # noqa: E402
 from benchmarks.common import machine  # noqa: E402

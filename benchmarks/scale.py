@@ -50,8 +50,8 @@ from agv_fleet_manager.core import (  # noqa: E402
     PlanValidator,
     build_problem,
 )
+from agv_fleet_manager.core.generators import warehouse_plant  # noqa: E402
 from agv_fleet_manager.core.routes import RouteDatabase  # noqa: E402
-from agv_fleet_manager.core.warehouse import warehouse_plant  # noqa: E402
 from agv_fleet_manager.sim.scenarios import separated_starts  # noqa: E402
 from agv_fleet_manager.sim.simulator import RandomGoals, Simulator  # noqa: E402
 from agv_fleet_manager.solvers import get_backend  # noqa: E402

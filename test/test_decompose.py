@@ -58,7 +58,7 @@ def warehouse_problem(n_agvs=150, seed=0):
         PlanningConfig,
         RouteDatabase,
     )
-    from agv_fleet_manager.core.warehouse import warehouse_plant
+    from agv_fleet_manager.core.generators import warehouse_plant
     from agv_fleet_manager.sim.scenarios import separated_starts
 
     plant = warehouse_plant(8, 8, 6, 2)

@@ -19,7 +19,7 @@ from agv_fleet_manager.core import (
     build_problem,
     plant_from_dict,
 )
-from agv_fleet_manager.core.warehouse import warehouse_plant
+from agv_fleet_manager.core.generators import warehouse_plant
 from agv_fleet_manager.sim.scenarios import separated_starts
 from agv_fleet_manager.sim.simulator import OneShot, RandomGoals, Simulator
 from agv_fleet_manager.solvers import get_backend

@@ -11,7 +11,7 @@ from agv_fleet_manager.control.detours import DetourPlanner, DetourPolicy
 from agv_fleet_manager.control.factory import make_controller
 from agv_fleet_manager.control.maneuver import Maneuver, joint_plan, plan_is_valid, region
 from agv_fleet_manager.core import CellGraph, PlanningConfig
-from agv_fleet_manager.core.plant import load_movingai_map
+from agv_fleet_manager.core.movingai import load_movingai_map
 from agv_fleet_manager.sim.simulator import OneShot, Simulator
 
 from .test_detours import GRID, corridor

@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from agv_fleet_manager.core import CellGraph, PlantFileError, load_plant, plant_from_dict
-from agv_fleet_manager.core.plant import load_movingai_map, movingai_node
+from agv_fleet_manager.core.movingai import load_movingai_map, movingai_node
 from agv_fleet_manager.core.plant_files import find_plant
 
 from .conftest import PAPER, SHARED

@@ -7,7 +7,7 @@ import pytest
 
 from agv_fleet_manager.control.factory import make_controller
 from agv_fleet_manager.core import CellGraph, PlanningConfig, PlantFileError
-from agv_fleet_manager.core.warehouse import warehouse_plant
+from agv_fleet_manager.core.generators import warehouse_plant
 from agv_fleet_manager.sim.scenarios import load_scen, separated_starts
 from agv_fleet_manager.sim.simulator import OneShot, RandomGoals, Simulator
 

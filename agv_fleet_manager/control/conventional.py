@@ -63,54 +63,7 @@ class ConventionalController:
         t0 = time.perf_counter()
         K = self.config.horizon_steps
         agvs = snapshot.agvs
-        n = len(agvs)
-        paths = [a.path_ahead for a in agvs]
-        pos_idx = np.zeros(n, dtype=np.int64)
-        traj = np.empty((n, K + 1), dtype=np.int64)
-        traj[:, 0] = [a.cell for a in agvs]
-        waited = np.array([self._waited.get(a.agv_id, 0) for a in agvs])
-        prio = np.array([a.agv_id in self.priority_agvs for a in agvs])
-        executed_wait = waited.copy()
-        for t in range(K):
-            cur = traj[:, t]
-            holder = {}
-            for i in range(n):
-                z = self.zone_of[cur[i]]
-                if z >= 0:
-                    holder.setdefault(int(z), i)
-            occupied = np.zeros(self.cells.num_cells, dtype=bool)
-            occupied[cur] = True
-            nxt = cur.copy()
-            inside = np.array([self.zone_of[c] >= 0 for c in cur])
-            order = sorted(range(n), key=lambda i: (not inside[i], not prio[i], -waited[i], i))
-            for i in order:
-                moved = False
-                k = pos_idx[i] + 1
-                if agvs[i].active and k < len(paths[i]):
-                    c_next = paths[i][k]
-                    occupied[cur[i]] = False  # my own cell does not block me
-                    ok = not self._too_close(c_next, occupied)
-                    z = int(self.zone_of[c_next])
-                    if ok and z >= 0 and holder.get(z, i) != i:
-                        ok = False  # another AGV holds this intersection
-                    if ok and z >= 0 and self.zone_of[cur[i]] != z:
-                        ok = self._exit_clear(paths[i], k, z, occupied)
-                    if ok:
-                        nxt[i] = c_next
-                        pos_idx[i] = k
-                        moved = True
-                        if z >= 0:
-                            holder[z] = i
-                    occupied[nxt[i]] = True
-                    if moved:
-                        occupied[cur[i]] = True  # still there until the step ends
-                if agvs[i].active:
-                    waited[i] = 0 if moved else waited[i] + 1
-            traj[:, t + 1] = nxt
-            if t + 1 == self.config.execute_steps:
-                executed_wait = waited.copy()
-        for a, w in zip(agvs, executed_wait):
-            self._waited[a.agv_id] = int(w)
+        traj = self._roll_forward(agvs)
         tv = time.perf_counter()
         verdict = self.validator.validate(snapshot, traj)
         fallback = ""
@@ -125,6 +78,72 @@ class ConventionalController:
                     float(adv.sum()), self.name, fallback, verdict,
                     {"build": 0.0, "solve": tv - t0, "validate": time.perf_counter() - tv,
                      "total": time.perf_counter() - t0})
+
+    def _roll_forward(self, agvs) -> np.ndarray:
+        """``(n, K+1)`` cells of the AGVs under the rules over the horizon; remembers how
+        long each has waited at the end of the executed steps."""
+        K = self.config.horizon_steps
+        n = len(agvs)
+        paths = [a.path_ahead for a in agvs]
+        pos_idx = np.zeros(n, dtype=np.int64)
+        traj = np.empty((n, K + 1), dtype=np.int64)
+        traj[:, 0] = [a.cell for a in agvs]
+        waited = np.array([self._waited.get(a.agv_id, 0) for a in agvs])
+        prio = np.array([a.agv_id in self.priority_agvs for a in agvs])
+        executed_wait = waited.copy()
+        for t in range(K):
+            traj[:, t + 1] = self._step(agvs, paths, traj[:, t], pos_idx, waited, prio)
+            if t + 1 == self.config.execute_steps:
+                executed_wait = waited.copy()
+        for a, w in zip(agvs, executed_wait):
+            self._waited[a.agv_id] = int(w)
+        return traj
+
+    def _step(self, agvs, paths, cur, pos_idx, waited, prio) -> np.ndarray:
+        """The cells after one time step from ``cur``: AGVs already in an intersection first,
+        then priority routes, then the longest waiting. Updates ``pos_idx`` (index into each
+        path) and ``waited`` (steps waited) in place."""
+        n = len(agvs)
+        holder = {}
+        for i in range(n):
+            z = self.zone_of[cur[i]]
+            if z >= 0:
+                holder.setdefault(int(z), i)
+        occupied = np.zeros(self.cells.num_cells, dtype=bool)
+        occupied[cur] = True
+        nxt = cur.copy()
+        inside = np.array([self.zone_of[c] >= 0 for c in cur])
+        order = sorted(range(n), key=lambda i: (not inside[i], not prio[i], -waited[i], i))
+        for i in order:
+            moved = False
+            k = pos_idx[i] + 1
+            if agvs[i].active and k < len(paths[i]):
+                c_next = paths[i][k]
+                occupied[cur[i]] = False  # my own cell does not block me
+                z = int(self.zone_of[c_next])
+                if self._may_advance(paths[i], k, cur[i], z, holder.get(z, i) == i, occupied):
+                    nxt[i] = c_next
+                    pos_idx[i] = k
+                    moved = True
+                    if z >= 0:
+                        holder[z] = i
+                occupied[nxt[i]] = True
+                if moved:
+                    occupied[cur[i]] = True  # still there until the step ends
+            if agvs[i].active:
+                waited[i] = 0 if moved else waited[i] + 1
+        return nxt
+
+    def _may_advance(self, path, k, here, z, zone_mine: bool, occupied) -> bool:
+        """Whether an AGV at cell ``here`` may move to ``path[k]`` (in zone ``z``, −1: none):
+        it keeps the safety distance, no other AGV holds the zone (``zone_mine``), and on
+        entering the zone the lane after it has room."""
+        ok = not self._too_close(path[k], occupied)
+        if ok and z >= 0 and not zone_mine:
+            ok = False  # another AGV holds this intersection
+        if ok and z >= 0 and self.zone_of[here] != z:
+            ok = self._exit_clear(path, k, z, occupied)
+        return ok
 
     def _exit_clear(self, path, k, z, occupied) -> bool:
         """Room for the AGV on its lane after zone ``z``: the first cell past the zone and the

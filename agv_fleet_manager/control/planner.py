@@ -77,38 +77,14 @@ class RecedingHorizonPlanner:
             return self._emergency_hold(snapshot, str(exc), t0)
         t_build = time.perf_counter() - t0
         seed = None if self.options.seed is None else (self.options.seed + snapshot.cycle) % 2**32
-        notes: list[str] = []
-        result: SolveResult | None = None
-        for backend in (self.backend, self.backup):
-            if backend is None:
-                continue
-            try:
-                result = backend.solve(problem, time_limit_s=self.options.time_limit_s, seed=seed)
-                break
-            except BackendError as exc:  # unavailable, licence, too large, failed
-                notes.append(f"{backend.name}: {exc}")
+        result, notes = self._solve(problem, seed)
         t_solve = time.perf_counter() - t0 - t_build
-        fallback = ""
         if result is not None and not result.feasible:
             notes.append(f"{result.backend}: no feasible assignment")
             result = None
-        if result is not None:
-            traj = problem.trajectories(result.choice)
-            used = result.backend
-            if used != self.backend.name:
-                fallback = f"backup {used}: " + "; ".join(notes)
-        else:
-            traj, used = None, None
         t_v = time.perf_counter()
-        verdict = self.validator.validate(snapshot, traj) if traj is not None else None
-        if verdict is not None and not verdict.ok:
-            notes.append(f"validator rejected {used}'s plan: {verdict.summary()}")
-        if verdict is None or not verdict.ok:
-            traj, used, verdict, why = self._fallback(snapshot, problem)
-            fallback = why + (": " + "; ".join(notes) if notes else "")
-            result_obj = float(problem.weights[self._choice_of(problem, traj)].sum())
-        else:
-            result_obj = result.objective
+        traj, used, verdict, fallback, result_obj = self._validated(snapshot, problem, result,
+                                                                    notes)
         t_validate = time.perf_counter() - t_v
         advance = np.array(
             [int((traj[i, 1:] != traj[i, :-1]).sum()) for i in range(len(traj))], dtype=np.int64
@@ -133,6 +109,44 @@ class RecedingHorizonPlanner:
         )
         self._previous, self._previous_snapshot = plan, snapshot
         return plan
+
+    def _solve(self, problem: RouteProblem, seed: int | None
+               ) -> tuple[SolveResult | None, list[str]]:
+        """The backend's result, or its backup's where it fails (None if both do), and the
+        notes on what failed."""
+        notes: list[str] = []
+        for backend in (self.backend, self.backup):
+            if backend is None:
+                continue
+            try:
+                return backend.solve(problem, time_limit_s=self.options.time_limit_s,
+                                     seed=seed), notes
+            except BackendError as exc:  # unavailable, licence, too large, failed
+                notes.append(f"{backend.name}: {exc}")
+        return None, notes
+
+    def _validated(self, snapshot: FleetSnapshot, problem: RouteProblem,
+                   result: SolveResult | None, notes: list[str]):
+        """What to publish: ``result``'s trajectories if the validator passes them, else a
+        fallback. Returns ``(trajectories, backend used, verdict, fallback note,
+        objective)``."""
+        fallback = ""
+        if result is not None:
+            traj = problem.trajectories(result.choice)
+            used = result.backend
+            if used != self.backend.name:
+                fallback = f"backup {used}: " + "; ".join(notes)
+        else:
+            traj, used = None, None
+        verdict = self.validator.validate(snapshot, traj) if traj is not None else None
+        if verdict is not None and not verdict.ok:
+            notes.append(f"validator rejected {used}'s plan: {verdict.summary()}")
+        if verdict is None or not verdict.ok:
+            traj, used, verdict, why = self._fallback(snapshot, problem)
+            fallback = why + (": " + "; ".join(notes) if notes else "")
+            return (traj, used, verdict, fallback,
+                    float(problem.weights[self._choice_of(problem, traj)].sum()))
+        return traj, used, verdict, fallback, result.objective
 
     # -- fallbacks -------------------------------------------------------------------------
 

@@ -3,16 +3,9 @@
 Imports nothing from the other sub-packages (DESIGN.md §5)."""
 
 from .cells import CellGraph, CellId, CellLocation
-from .plant import (
-    FleetEntry,
-    Plant,
-    PlantFileError,
-    PlantParams,
-    Route,
-    load_movingai_map,
-    load_plant,
-    plant_from_dict,
-)
+from .movingai import load_movingai_map
+from .plant import load_plant, plant_from_dict
+from .plant_model import FleetEntry, Plant, PlantFileError, PlantParams, Route
 from .problem import RouteProblem, UnsafeSnapshotError, build_problem
 from .routes import NoRouteError, RouteDatabase
 from .types import AgvId, AgvSnapshot, Candidate, FleetSnapshot, Plan, PlanningConfig

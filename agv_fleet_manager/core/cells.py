@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .plant import NodeId, Plant, PlantFileError
+from .plant_model import NodeId, Plant, PlantFileError
 
 CellId = int
 

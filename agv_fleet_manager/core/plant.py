@@ -1,102 +1,25 @@
-"""Plant model: the lane graph of a site, loaded from YAML or from a MovingAI grid map.
+"""Plant files: a plant loaded from YAML (or a MovingAI grid map) and validated.
 
 A plant is a directed graph whose nodes carry (x, y) in metres and whose edges are lanes with a
-length in metres. A two-way aisle is two directed lanes between the same nodes; they share one
-physical lane (DESIGN.md §2). Loading validates everything and fails with a
-:class:`PlantFileError` that names the file, the field and the bad value.
+length in metres (the model: :mod:`.plant_model`; MovingAI maps: :mod:`.movingai`). Loading
+validates everything and fails with a :class:`PlantFileError` that names the file, the field
+and the bad value. The model's names and the MovingAI loader are importable from here too.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import networkx as nx
 
-NodeId = str
+from .movingai import load_movingai_map, movingai_node
+from .plant_model import FleetEntry, NodeId, Plant, PlantFileError, PlantParams, Route
 
-
-class PlantFileError(ValueError):
-    """A plant file (YAML or MovingAI map) is malformed; the message names file, field, value."""
-
-    def __init__(self, source: str, where: str, problem: str):
-        self.source = source
-        self.where = where
-        self.problem = problem
-        super().__init__(f"{source}: {where}: {problem}")
-
-
-@dataclass(frozen=True)
-class Route:
-    """A named route through plant nodes; ``loop`` routes return from the last to the first."""
-
-    route_id: str
-    nodes: tuple[NodeId, ...]
-    loop: bool = True
-    priority: bool = False  # the conventional controller gives these routes right of way
-
-
-@dataclass(frozen=True)
-class FleetEntry:
-    """An AGV of the plant's default fleet: which route it runs and where it starts."""
-
-    agv_id: str
-    route: str
-    start: NodeId
-
-
-@dataclass(frozen=True)
-class PlantParams:
-    """Vehicle parameters a plant file may set (defaults follow the paper)."""
-
-    speed_mps: float = 0.5
-    safety_distance_m: float = 1.5
-    agv_length_m: float = 1.0
-
-
-@dataclass(frozen=True)
-class Plant:
-    """A site: lane graph, stations, routes and default fleet.
-
-    ``graph`` is a :class:`networkx.DiGraph`; node attributes ``x``, ``y`` (m); edge attribute
-    ``length_m`` (m). Treat it as read-only.
-    """
-
-    name: str
-    graph: nx.DiGraph
-    stations: Mapping[str, NodeId] = field(default_factory=dict)
-    routes: Mapping[str, Route] = field(default_factory=dict)
-    fleet: tuple[FleetEntry, ...] = ()
-    params: PlantParams = PlantParams()
-    description: str = ""
-    source: str = "<memory>"
-
-    def xy(self, node: NodeId) -> tuple[float, float]:
-        d = self.graph.nodes[node]
-        return float(d["x"]), float(d["y"])
-
-    def physical_lanes(self) -> list[tuple[NodeId, NodeId]]:
-        """Undirected physical lanes, each once, as (u, v) with u < v in node order."""
-        seen: set[frozenset] = set()
-        out = []
-        for u, v in self.graph.edges:
-            key = frozenset((u, v))
-            if key not in seen:
-                seen.add(key)
-                out.append((u, v) if str(u) <= str(v) else (v, u))
-        return out
-
-    def intersections(self) -> set[NodeId]:
-        """Nodes where three or more physical lanes meet (crossings, merges, splits)."""
-        und = self.graph.to_undirected(as_view=True)
-        return {n for n in self.graph.nodes if und.degree(n) >= 3}
-
-
-# ---------------------------------------------------------------------------------------------
-# YAML loading
+__all__ = ["FleetEntry", "NodeId", "Plant", "PlantFileError", "PlantParams", "Route",
+           "load_movingai_map", "load_plant", "movingai_node", "plant_from_dict"]
 
 
 def _num(source: str, where: str, value: Any) -> float:
@@ -128,6 +51,7 @@ def _mapping(source: str, where: str, value: Any) -> Mapping:
 
 
 _TOP_KEYS = {"name", "description", "nodes", "lanes", "stations", "routes", "fleet", "params"}
+_PARAM_KEYS = ("speed_mps", "safety_distance_m", "agv_length_m")
 
 
 def plant_from_dict(data: Any, source: str = "<memory>") -> Plant:
@@ -143,9 +67,30 @@ def plant_from_dict(data: Any, source: str = "<memory>") -> Plant:
             source, "top level", f"unknown key(s) {sorted(unknown)}; known: {sorted(_TOP_KEYS)}"
         )
     name = str(data.get("name") or Path(source).stem)
-    g = nx.DiGraph()
+    g = _nodes(source, data.get("nodes"))
+    _lanes(source, data.get("lanes"), g)
+    stations = _stations(source, data.get("stations"), g)
+    routes = _routes(source, data.get("routes"), g)
+    fleet = _fleet(source, data.get("fleet"), routes)
+    params = _params(source, data.get("params"))
+    plant = Plant(
+        name=name,
+        graph=g,
+        stations=stations,
+        routes=routes,
+        fleet=fleet,
+        params=params,
+        description=str(data.get("description") or ""),
+        source=source,
+    )
+    _check_no_hidden_crossings(plant)
+    return plant
 
-    for i, nd in enumerate(_list(source, "nodes", data.get("nodes"))):
+
+def _nodes(source: str, items: Any) -> nx.DiGraph:
+    """The ``nodes`` section: a graph of the nodes with their ``x``, ``y`` (m)."""
+    g = nx.DiGraph()
+    for i, nd in enumerate(_list(source, "nodes", items)):
         where = f"nodes[{i}]"
         nd = _mapping(source, where, nd)
         nid = _ident(source, f"{where}.id", nd.get("id"))
@@ -156,8 +101,12 @@ def plant_from_dict(data: Any, source: str = "<memory>") -> Plant:
         g.add_node(nid, x=x, y=y)
     if g.number_of_nodes() == 0:
         raise PlantFileError(source, "nodes", "the plant has no nodes")
+    return g
 
-    for i, ln in enumerate(_list(source, "lanes", data.get("lanes"))):
+
+def _lanes(source: str, items: Any, g: nx.DiGraph) -> None:
+    """The ``lanes`` section: adds each lane (both directions if ``two_way``) to ``g``."""
+    for i, ln in enumerate(_list(source, "lanes", items)):
         where = f"lanes[{i}]"
         ln = _mapping(source, where, ln)
         u = _ident(source, f"{where}.from", ln.get("from"))
@@ -169,21 +118,7 @@ def plant_from_dict(data: Any, source: str = "<memory>") -> Plant:
                 )
         if u == v:
             raise PlantFileError(source, where, f"lane from {u!r} to itself")
-        (ux, uy), (vx, vy) = (g.nodes[u]["x"], g.nodes[u]["y"]), (g.nodes[v]["x"], g.nodes[v]["y"])
-        euclid = math.hypot(vx - ux, vy - uy)
-        length = ln.get("length_m", euclid)
-        length = _num(source, f"{where}.length_m", length)
-        if length <= 1e-9:
-            raise PlantFileError(
-                source, where, f"zero-length lane {u!r} -> {v!r} (nodes at the same position?)"
-            )
-        if length + 1e-6 < euclid:
-            raise PlantFileError(
-                source,
-                f"{where}.length_m",
-                f"{length} m is shorter than the straight distance {euclid:.3f} m between "
-                f"{u!r} and {v!r}",
-            )
+        length = _lane_length(source, where, ln, g, u, v)
         two_way = ln.get("two_way", False)
         if not isinstance(two_way, bool):
             raise PlantFileError(
@@ -202,8 +137,32 @@ def plant_from_dict(data: Any, source: str = "<memory>") -> Plant:
                 source, "lanes", f"the two directions of aisle {u!r} <-> {v!r} differ in length"
             )
 
+
+def _lane_length(source: str, where: str, ln: Mapping, g: nx.DiGraph, u: NodeId, v: NodeId
+                 ) -> float:
+    """A lane's ``length_m`` (default: the straight distance), at least that distance."""
+    (ux, uy), (vx, vy) = (g.nodes[u]["x"], g.nodes[u]["y"]), (g.nodes[v]["x"], g.nodes[v]["y"])
+    euclid = math.hypot(vx - ux, vy - uy)
+    length = ln.get("length_m", euclid)
+    length = _num(source, f"{where}.length_m", length)
+    if length <= 1e-9:
+        raise PlantFileError(
+            source, where, f"zero-length lane {u!r} -> {v!r} (nodes at the same position?)"
+        )
+    if length + 1e-6 < euclid:
+        raise PlantFileError(
+            source,
+            f"{where}.length_m",
+            f"{length} m is shorter than the straight distance {euclid:.3f} m between "
+            f"{u!r} and {v!r}",
+        )
+    return length
+
+
+def _stations(source: str, items: Any, g: nx.DiGraph) -> dict[str, NodeId]:
+    """The ``stations`` section: station id → node, every station reachable from every other."""
     stations: dict[str, NodeId] = {}
-    for i, st in enumerate(_list(source, "stations", data.get("stations"), required=False)):
+    for i, st in enumerate(_list(source, "stations", items, required=False)):
         where = f"stations[{i}]"
         st = _mapping(source, where, st)
         sid = _ident(source, f"{where}.id", st.get("id"))
@@ -214,9 +173,13 @@ def plant_from_dict(data: Any, source: str = "<memory>") -> Plant:
             raise PlantFileError(source, f"{where}.node", f"unknown node {node!r}")
         stations[sid] = node
     _check_stations_reachable(source, g, stations)
+    return stations
 
+
+def _routes(source: str, items: Any, g: nx.DiGraph) -> dict[str, Route]:
+    """The ``routes`` section: route id → :class:`Route`, every hop along a lane."""
     routes: dict[str, Route] = {}
-    for i, rt in enumerate(_list(source, "routes", data.get("routes"), required=False)):
+    for i, rt in enumerate(_list(source, "routes", items, required=False)):
         where = f"routes[{i}]"
         rt = _mapping(source, where, rt)
         rid = _ident(source, f"{where}.id", rt.get("id"))
@@ -242,10 +205,14 @@ def plant_from_dict(data: Any, source: str = "<memory>") -> Plant:
                     source, f"{where}.nodes[{j}]", f"no lane from {a!r} to {b!r} on route {rid!r}"
                 )
         routes[rid] = Route(rid, nodes, loop, priority)
+    return routes
 
+
+def _fleet(source: str, items: Any, routes: Mapping[str, Route]) -> tuple[FleetEntry, ...]:
+    """The ``fleet`` section: each AGV on a known route, starting at a node of it."""
     fleet = []
     seen_agv: set[str] = set()
-    for i, fe in enumerate(_list(source, "fleet", data.get("fleet"), required=False)):
+    for i, fe in enumerate(_list(source, "fleet", items, required=False)):
         where = f"fleet[{i}]"
         fe = _mapping(source, where, fe)
         aid = _ident(source, f"{where}.id", fe.get("id"))
@@ -263,34 +230,25 @@ def plant_from_dict(data: Any, source: str = "<memory>") -> Plant:
                 source, f"{where}.start", f"node {start!r} is not on route {rid!r}"
             )
         fleet.append(FleetEntry(aid, rid, start))
+    return tuple(fleet)
 
-    params = PlantParams()
-    if data.get("params") is not None:
-        p = _mapping(source, "params", data["params"])
-        kw = {}
-        for key in ("speed_mps", "safety_distance_m", "agv_length_m"):
-            if key in p:
-                val = _num(source, f"params.{key}", p[key])
-                if val <= 0:
-                    raise PlantFileError(source, f"params.{key}", f"must be > 0, got {val}")
-                kw[key] = val
-        extra = set(p) - {"speed_mps", "safety_distance_m", "agv_length_m"}
-        if extra:
-            raise PlantFileError(source, "params", f"unknown key(s) {sorted(extra)}")
-        params = PlantParams(**kw)
 
-    plant = Plant(
-        name=name,
-        graph=g,
-        stations=stations,
-        routes=routes,
-        fleet=tuple(fleet),
-        params=params,
-        description=str(data.get("description") or ""),
-        source=source,
-    )
-    _check_no_hidden_crossings(plant)
-    return plant
+def _params(source: str, section: Any) -> PlantParams:
+    """The ``params`` section (optional): vehicle parameters, each > 0."""
+    if section is None:
+        return PlantParams()
+    p = _mapping(source, "params", section)
+    kw = {}
+    for key in _PARAM_KEYS:
+        if key in p:
+            val = _num(source, f"params.{key}", p[key])
+            if val <= 0:
+                raise PlantFileError(source, f"params.{key}", f"must be > 0, got {val}")
+            kw[key] = val
+    extra = set(p) - set(_PARAM_KEYS)
+    if extra:
+        raise PlantFileError(source, "params", f"unknown key(s) {sorted(extra)}")
+    return PlantParams(**kw)
 
 
 def _check_stations_reachable(source: str, g: nx.DiGraph, stations: Mapping[str, NodeId]) -> None:
@@ -374,59 +332,3 @@ def load_plant(path: str | Path) -> Plant:
     except yaml.YAMLError as exc:
         raise PlantFileError(str(path), "YAML", f"cannot parse: {exc}") from None
     return plant_from_dict(data, source=str(path))
-
-
-# ---------------------------------------------------------------------------------------------
-# MovingAI grid maps
-
-
-def movingai_node(x: int, y: int) -> NodeId:
-    """Node id of grid column ``x``, row ``y`` in a MovingAI map."""
-    return f"{x},{y}"
-
-
-def load_movingai_map(path: str | Path, spacing_m: float = 1.0) -> Plant:
-    """Load a MovingAI ``.map``: each free cell a node, 4-connected two-way aisles ``spacing_m``
-    apart. Node ids are ``"x,y"`` (x column, y row, (0,0) top-left); coordinates put y upward.
-    """
-    path = Path(path)
-    src = str(path)
-    lines = path.read_text().splitlines()
-    header: dict[str, str] = {}
-    k = 0
-    while k < len(lines) and lines[k].strip() != "map":
-        parts = lines[k].split()
-        if len(parts) == 2:
-            header[parts[0]] = parts[1]
-        elif lines[k].strip():
-            raise PlantFileError(src, f"line {k + 1}", f"unexpected header line {lines[k]!r}")
-        k += 1
-    if k == len(lines):
-        raise PlantFileError(src, "header", "no 'map' line; is this a MovingAI .map file?")
-    try:
-        h, w = int(header["height"]), int(header["width"])
-    except (KeyError, ValueError):
-        raise PlantFileError(
-            src, "header", f"need integer 'height' and 'width', got {header}"
-        ) from None
-    rows = lines[k + 1 : k + 1 + h]
-    if len(rows) != h:
-        raise PlantFileError(src, "map", f"header says {h} rows, file has {len(rows)}")
-    g = nx.DiGraph()
-    free = set()
-    for y, row in enumerate(rows):
-        if len(row) < w:
-            raise PlantFileError(src, f"map row {y}", f"has {len(row)} columns, expected {w}")
-        for x, ch in enumerate(row[:w]):
-            if ch in ".GS":
-                free.add((x, y))
-                g.add_node(movingai_node(x, y), x=x * spacing_m, y=(h - 1 - y) * spacing_m)
-    for x, y in free:
-        for dx, dy in ((1, 0), (0, 1)):
-            if (x + dx, y + dy) in free:
-                a, b = movingai_node(x, y), movingai_node(x + dx, y + dy)
-                g.add_edge(a, b, length_m=spacing_m)
-                g.add_edge(b, a, length_m=spacing_m)
-    if g.number_of_edges() == 0:
-        raise PlantFileError(src, "map", "no two adjacent free cells")
-    return Plant(name=path.stem, graph=g, source=src, description="MovingAI grid map")

@@ -10,7 +10,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .plant import PlantFileError
+from .plant_model import PlantFileError
 
 
 def find_plant(name: str) -> Path:

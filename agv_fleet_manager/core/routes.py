@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .cells import CellGraph, CellId
-from .plant import NodeId
+from .plant_model import NodeId
 
 
 class NoRouteError(ValueError):

@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from ..core.problem import RouteProblem, greedy_repair
+from ..core.problem import RouteProblem
+from ..core.repair import greedy_repair
 
 
 class BackendError(RuntimeError):

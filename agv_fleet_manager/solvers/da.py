@@ -60,104 +60,13 @@ import time
 import numpy as np
 
 from .base import QuboBackend, check_seed
-
-#: moves whose acceptance probability is below e^-_CUT (4e-8, under the resolution of a float32
-#: uniform) are treated as rejected without drawing a random number
-_CUT = 17.0
+from .da_replicas import GroupedQubo, Replicas, pt_ladder, replica_exchange
 
 
 def _positive_int(name: str, val) -> int:
     if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or val < 1:
         raise ValueError(f"da: {name} must be an integer >= 1, got {val!r}")
     return int(val)
-
-
-class _Model:
-    """The QUBO in padded group layout.
-
-    Internal AGV order is sorted by conflict component (``perm``), so each component's slots
-    are contiguous; slot ``j·M + μ`` holds candidate μ of internal AGV j (M: largest group).
-    Cross-group couplings are a CSR matrix whose rows are candidates and columns are slots.
-    """
-
-    def __init__(self, problem, dtype, per_component: bool):
-        bqm = problem.bqm()
-        A, n = problem.num_variables, problem.num_agvs
-        lin, (ir, ic, qv), offset = bqm.to_numpy_vectors(variable_order=list(range(A)))
-        grp, ptr = problem.cand_agv, problem.agv_ptr
-        M = int(np.diff(ptr).max())
-        comp = problem.components if per_component else np.zeros(n, np.int64)
-        self.perm = np.argsort(comp, kind="stable")  # internal AGV j = problem AGV perm[j]
-        inv = np.empty(n, np.int64)
-        inv[self.perm] = np.arange(n)
-        self.n, self.M, self.A = n, M, A
-        self.cand_base = ptr[:-1][self.perm]  # global index of μ = 0, per internal AGV
-        self.slot = inv[grp] * M + (np.arange(A) - ptr[grp])
-        # Segments (components) over internal AGVs and over slots.
-        comp_sorted = comp[self.perm]
-        starts = np.flatnonzero(np.r_[True, comp_sorted[1:] != comp_sorted[:-1]])
-        self.seg_agv_start = starts
-        self.seg_agv_len = np.diff(np.r_[starts, n])
-        self.seg_of_agv = np.repeat(np.arange(len(starts)), self.seg_agv_len)
-        self.seg_slot_start = starts * M
-        self.seg_slot_len = self.seg_agv_len * M
-        h = np.full(n * M, np.inf, dtype=dtype)  # padding slots are never valid moves
-        h[self.slot] = lin
-        self.h_pad = h
-        keep = grp[ir] != grp[ic]  # within a group: 0 on the manifold
-        from scipy.sparse import csr_matrix
-
-        r = np.concatenate([ir[keep], ic[keep]])
-        c = np.concatenate([ic[keep], ir[keep]])
-        v = np.concatenate([qv[keep], qv[keep]])
-        J = csr_matrix((v, (r, self.slot[c])), shape=(A, n * M + 1))  # last column unused
-        J.sum_duplicates()
-        self.J = J
-        # Move rows: row k·M + ν is J[b] − J[k], b = candidate ν of k's AGV (the change of all
-        # fields when the AGV switches from k to b); rows past the AGV's candidates are empty.
-        k = np.repeat(np.arange(A), M)
-        nu = np.tile(np.arange(M), A)
-        b_ = ptr[grp[k]] + nu
-        valid = nu < np.diff(ptr)[grp[k]]
-        b_ = np.where(valid, b_, k)
-        D = (J[b_] - J[k]).tocsr()
-        D.eliminate_zeros()
-        D.sum_duplicates()
-        self.indptr = D.indptr.astype(np.int64)
-        self.indices = D.indices.astype(np.int64)
-        self.data = D.data.astype(dtype)
-        self._lin, self._q, self._offset = lin, (ir, ic, qv), offset
-
-    def field(self, rows: np.ndarray) -> np.ndarray:
-        """Local fields ``h + Σ_{j ∈ rows} J[j]`` (and the unused last column) of the state
-        with candidates ``rows`` set."""
-        f = np.r_[self.h_pad.astype(np.float64), 0.0]
-        f += np.asarray(self.J[rows].sum(axis=0)).ravel()
-        return f.astype(self.h_pad.dtype)
-
-    def segment_energies(self, x: np.ndarray) -> np.ndarray:
-        """Exact energy per segment of a 0/1 vector (float64); the constant goes to segment 0."""
-        ir, ic, qv = self._q
-        seg_of_cand = self.seg_of_agv[self.slot // self.M]
-        S = len(self.seg_agv_start)
-        e = np.bincount(seg_of_cand, weights=self._lin * x, minlength=S)
-        e += np.bincount(seg_of_cand[ir], weights=qv * x[ir] * x[ic], minlength=S)
-        e[0] += self._offset
-        return e
-
-    def apply_moves(self, F: np.ndarray, reps: np.ndarray, old: np.ndarray, nu: np.ndarray
-                    ) -> None:
-        """Fields after candidate ``old[k]`` of replica ``reps[k]`` switches to candidate
-        ``nu[k]`` of its AGV, for every k; moves of one replica lie in different segments, so
-        they touch disjoint columns."""
-        rows = old * self.M + nu
-        lo = self.indptr[rows]
-        lens = self.indptr[rows + 1] - lo
-        tot = int(lens.sum())
-        if tot == 0:
-            return
-        idx = np.repeat(lo - np.cumsum(lens) + lens, lens) + np.arange(tot)
-        F[np.repeat(reps, lens), self.indices[idx]] += self.data[idx]
 
 
 class DigitalAnnealerBackend(QuboBackend):
@@ -252,36 +161,18 @@ class DigitalAnnealerBackend(QuboBackend):
         t_end = time.perf_counter() + time_limit_s
         rng = np.random.default_rng(check_seed(seed))
         dt = self.dtype
-        m = _Model(problem, dt, self.moves == "component")
-        n, M, S = m.n, m.M, len(m.seg_agv_start)
-        nM = n * M
+        m = GroupedQubo(problem, dt, self.moves == "component")
+        S = len(m.seg_agv_start)
         b0, b1, inc, steps = self.schedule(problem, int(m.seg_agv_len.max()))
         Q = self.num_replicas  # runs, one sample each
         L = self.num_temperatures if self.mode == "pt" else 1
         R = Q * L  # replicas held at once
-        seg_of_agv = m.seg_of_agv
-        seg_of_slot = np.repeat(seg_of_agv, M)
-        seg_ids = np.arange(S)
         if self.mode == "pt":
-            ladder = np.geomspace(b0, b1, L) if L > 1 else np.array([b1])
-            lev = np.broadcast_to(np.arange(L)[None, :, None], (Q, L, S)) + (
-                np.arange(Q) * L)[:, None, None]
-            lev = lev.copy()  # lev[q, l, c]: replica at level l of run q for segment c
-            beta_rs = np.repeat(np.tile(ladder, Q)[:, None], S, axis=1)  # (R, S)
+            ladder, lev, beta_rs = pt_ladder(b0, b1, Q, L, S)
             betas = None
         else:
             betas = np.geomspace(b0, b1, steps) if steps > 1 else np.array([b1])
-        # Start: everyone holds (μ = 0), the same in every replica.
-        cur = np.zeros((R, n), dtype=np.int64)  # μ of each internal AGV
-        x0 = np.zeros(m.A)
-        x0[problem.agv_ptr[:-1]] = 1.0
-        E = np.tile(m.segment_energies(x0), (R, 1))  # (R, S) exact energy per segment
-        best_E = E.copy()
-        best_cur = cur.copy()
-        F = np.tile(m.field(problem.agv_ptr[:-1]), (R, 1))  # (R, n·M + 1); padding +inf
-        F3 = F[:, :nM].reshape(R, n, M)  # a view
-        e_off = np.zeros((R, S))
-        inf = dt.type(np.inf)
+        replicas = Replicas(m, problem, R, dt)
         accepted_total = 0
         swaps = 0
         done = 0
@@ -289,63 +180,16 @@ class DigitalAnnealerBackend(QuboBackend):
             if betas is not None:
                 beta_agv = dt.type(betas[s])
             else:
-                beta_agv = beta_rs[:, seg_of_agv, None].astype(dt)  # (R, n, 1)
-            fcur = np.take_along_axis(F3, cur[:, :, None], axis=2)
-            dE = F3 - fcur  # ΔE of "internal AGV j switches to ν"; padding slots stay inf
-            np.put_along_axis(dE, cur[:, :, None], inf, axis=2)  # staying is not a move
-            # x = β·(ΔE − E_off); the move is accepted iff x < e, e ~ Exp(1).
-            x = dE * beta_agv
-            x -= (e_off[:, seg_of_agv, None] * beta_agv).astype(dt)
-            cand = np.flatnonzero(x < _CUT)
-            acc = rng.standard_exponential(len(cand), dtype=dt) > x.ravel()[cand]
-            moved = np.zeros((R, S), dtype=bool)
-            if acc.any():
-                ca = cand[acc]  # accepted moves, flat (replica, slot) order
-                r = ca // nM
-                g = r * S + seg_of_slot[ca - r * nM]  # non-decreasing: slots sorted by segment
-                starts = np.flatnonzero(np.r_[True, g[1:] != g[:-1]])
-                counts = np.diff(np.r_[starts, len(g)])
-                # One accepted move per (replica, segment), chosen uniformly.
-                pick = starts + (rng.random(len(starts)) * counts).astype(np.int64)
-                pick = np.minimum(pick, starts + counts - 1)
-                sel = ca[pick]
-                reps = r[pick]
-                segs = g[pick] - reps * S
-                j, nu = np.divmod(sel - reps * nM, M)
-                old = m.cand_base[j] + cur[reps, j]
-                E[reps, segs] += dE.ravel()[sel]
-                m.apply_moves(F, reps, old, nu)
-                cur[reps, j] = nu
-                moved[reps, segs] = True
-                accepted_total += len(reps)
-                better = E < best_E - 1e-6
-                if better.any():
-                    best_E[better] = E[better]
-                    mask = better[:, seg_of_agv]
-                    best_cur[mask] = cur[mask]
-            e_off[moved] = 0.0
-            e_off[~moved] += inc
+                beta_agv = beta_rs[:, m.seg_of_agv, None].astype(dt)  # (R, n, 1)
+            accepted_total += replicas.trial(beta_agv, inc, rng)
             if betas is None and L > 1:
                 # Replica exchange between neighbouring levels, per run and segment.
-                ls = np.arange(s % 2, L - 1, 2)
-                if len(ls):
-                    a, b = lev[:, ls, :], lev[:, ls + 1, :]
-                    d = (ladder[ls] - ladder[ls + 1])[None, :, None] * (
-                        E[a, seg_ids] - E[b, seg_ids])
-                    swap = np.log(rng.random(d.shape)) < d
-                    lev[:, ls, :] = np.where(swap, b, a)
-                    lev[:, ls + 1, :] = np.where(swap, a, b)
-                    beta_rs[lev, seg_ids] = ladder[None, :, None]
-                    swaps += int(swap.sum())
+                swaps += replica_exchange(replicas.E, lev, beta_rs, ladder, s, rng)
             done = s + 1
             if done % self.check_every == 0 and time.perf_counter() >= t_end:
                 break
         # Per run and segment, the best state any of its replicas visited.
-        bE = best_E.reshape(Q, L, S)
-        src = np.argmin(bE, axis=1) + (np.arange(Q) * L)[:, None]  # (Q, S) replica
-        mu = best_cur[src[:, seg_of_agv], np.arange(n)[None, :]]  # (Q, n)
-        X = np.zeros((Q, m.A), dtype=np.int8)
-        X[np.repeat(np.arange(Q), n), (m.cand_base[None, :] + mu).ravel()] = 1
+        X = replicas.best_samples(Q, L)
         info = {
             "mode": self.mode,
             "num_replicas": Q,

@@ -120,20 +120,7 @@ class DecomposingBackend(Backend):
             return empty_result(self.name)
         t0 = time.perf_counter()
         choice = np.empty(problem.num_agvs, dtype=np.int64)
-        ptr = problem.agv_ptr
-        # An AGV that conflicts with nobody takes its best candidate (the first maximum, as
-        # np.argmax): exact, no solver call.
-        labels = problem.components
-        csize = np.bincount(labels)
-        lone = np.flatnonzero(csize[labels] == 1)
-        if len(lone):
-            best = np.maximum.reduceat(problem.weights, ptr[:-1])
-            top = np.flatnonzero(problem.weights == best[problem.cand_agv])
-            agv_top, first = np.unique(problem.cand_agv[top], return_index=True)
-            choice[agv_top] = top[first]
-        all_comps = len(csize)
-        comps = [c for c in problem.component_agvs() if len(c) > 1] if len(lone) < len(
-            labels) else []
+        comps, all_comps = _take_lone_agvs(problem, choice)
         n_dp = 0
         if comps and self.dp_max_states:
             dp_choice, rest = solve_components(problem, comps, self.dp_max_states,
@@ -151,44 +138,15 @@ class DecomposingBackend(Backend):
                                info={"components": all_comps, "solved": n_dp, "dp": n_dp,
                                      "solver_calls": 0, "largest_component_variables": 0,
                                      "parallel": False})
+        ptr = problem.agv_ptr
         sizes = np.array([int(ptr[c + 1].sum() - ptr[c].sum()) for c in comps])
         parallel = self.workers > 1 and int(sizes.sum()) >= self.parallel_min_variables
-        # Components are grouped into batches (one solver call each: a union of components
-        # is still exact) of similar size, longest first into the lightest batch.
         n_batches = (self.workers * 2 if parallel else 1) if not self.one_call_per_component \
             else len(comps)
-        groups: list[list[int]] = [[] for _ in range(min(n_batches, len(comps)))]
-        load = np.zeros(len(groups))
-        for k in np.argsort(-sizes, kind="stable"):
-            b = int(np.argmin(load))
-            groups[b].append(int(k))
-            load[b] += sizes[k]
+        groups = _batches(sizes, n_batches)
         subs = [problem.restrict(np.concatenate([comps[k] for k in g])) for g in groups]
-        optimal, feasible = True, True
-        statuses: dict[str, int] = {}
-        # The time limit is for the whole solve: each batch gets its share of what is left
-        # (a worker runs len(subs) / workers batches one after another).
-        t_end = t0 + time_limit_s
-        if parallel:
-            if self._pool is None:
-                self._pool = ProcessPoolExecutor(self.workers)
-            share = _share(t_end, len(subs) / self.workers)
-            child = self.child_factory if self.child_factory is not None else self.child
-            jobs = [(child, [s], share, None if seed is None else (seed + k) % 2**32)
-                    for k, s in enumerate(subs)]
-            results = [r[0] for r in self._pool.map(_solve_batch, jobs)]
-        else:
-            results = []
-            for k, sub in enumerate(subs):
-                r = self.child.solve(sub, time_limit_s=_share(t_end, len(subs) - k),
-                                     seed=None if seed is None else (seed + k) % 2**32)
-                results.append((r.choice, r.optimal, r.feasible, r.status))
-        for group, sub, (local_choice, opt, feas, status) in zip(groups, subs, results):
-            glob_agv = np.concatenate([comps[k] for k in group])  # sub's AGVs, in its order
-            choice[glob_agv[sub.cand_agv[local_choice]]] = sub.global_index[local_choice]
-            optimal = optimal and bool(opt)
-            feasible = feasible and bool(feas)
-            statuses[status] = statuses.get(status, 0) + 1
+        results = self._solve_subs(subs, parallel, t0 + time_limit_s, seed)
+        optimal, feasible, statuses = _merge(choice, comps, groups, subs, results)
         if n_dp:
             statuses["dp"] = n_dp
         t = time.perf_counter() - t0
@@ -205,3 +163,71 @@ class DecomposingBackend(Backend):
                   "solver_calls": len(subs),
                   "largest_component_variables": int(sizes.max()), "parallel": parallel},
         )
+
+    def _solve_subs(self, subs, parallel: bool, t_end: float, seed) -> list[tuple]:
+        """``(choice, optimal, feasible, status)`` of each sub-problem by the child backend.
+
+        The time limit is for the whole solve: each batch gets its share of what is left
+        until ``t_end`` (a worker runs len(subs) / workers batches one after another)."""
+        if parallel:
+            if self._pool is None:
+                self._pool = ProcessPoolExecutor(self.workers)
+            share = _share(t_end, len(subs) / self.workers)
+            child = self.child_factory if self.child_factory is not None else self.child
+            jobs = [(child, [s], share, None if seed is None else (seed + k) % 2**32)
+                    for k, s in enumerate(subs)]
+            return [r[0] for r in self._pool.map(_solve_batch, jobs)]
+        results = []
+        for k, sub in enumerate(subs):
+            r = self.child.solve(sub, time_limit_s=_share(t_end, len(subs) - k),
+                                 seed=None if seed is None else (seed + k) % 2**32)
+            results.append((r.choice, r.optimal, r.feasible, r.status))
+        return results
+
+
+def _take_lone_agvs(problem, choice: np.ndarray) -> tuple[list[np.ndarray], int]:
+    """An AGV that conflicts with nobody takes its best candidate (the first maximum, as
+    np.argmax), written into ``choice``: exact, no solver call.
+
+    Returns:
+        ``(comps, all_comps)``: AGVs of each component of two or more, and the number of
+        components.
+    """
+    ptr = problem.agv_ptr
+    labels = problem.components
+    csize = np.bincount(labels)
+    lone = np.flatnonzero(csize[labels] == 1)
+    if len(lone):
+        best = np.maximum.reduceat(problem.weights, ptr[:-1])
+        top = np.flatnonzero(problem.weights == best[problem.cand_agv])
+        agv_top, first = np.unique(problem.cand_agv[top], return_index=True)
+        choice[agv_top] = top[first]
+    comps = [c for c in problem.component_agvs() if len(c) > 1] if len(lone) < len(
+        labels) else []
+    return comps, len(csize)
+
+
+def _batches(sizes: np.ndarray, n_batches: int) -> list[list[int]]:
+    """Components grouped into batches (one solver call each: a union of components is
+    still exact) of similar size, longest first into the lightest batch."""
+    groups: list[list[int]] = [[] for _ in range(min(n_batches, len(sizes)))]
+    load = np.zeros(len(groups))
+    for k in np.argsort(-sizes, kind="stable"):
+        b = int(np.argmin(load))
+        groups[b].append(int(k))
+        load[b] += sizes[k]
+    return groups
+
+
+def _merge(choice: np.ndarray, comps, groups, subs, results) -> tuple[bool, bool, dict]:
+    """Write each batch's local choice into ``choice``; ``(optimal, feasible, statuses)``
+    over the batches (statuses: solver status → batches)."""
+    optimal, feasible = True, True
+    statuses: dict[str, int] = {}
+    for group, sub, (local_choice, opt, feas, status) in zip(groups, subs, results):
+        glob_agv = np.concatenate([comps[k] for k in group])  # sub's AGVs, in its order
+        choice[glob_agv[sub.cand_agv[local_choice]]] = sub.global_index[local_choice]
+        optimal = optimal and bool(opt)
+        feasible = feasible and bool(feas)
+        statuses[status] = statuses.get(status, 0) + 1
+    return optimal, feasible, statuses

@@ -23,6 +23,9 @@ as unsolved) for an ILP solver to take.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
 import numpy as np
 
 #: largest position distance between conflicting AGVs for the bit-mask conflict table
@@ -57,8 +60,32 @@ def solve_components(problem, comps: list[np.ndarray], max_states: int = 2048,
     unsolved = set(np.flatnonzero(sizes > max_agvs).tolist())
     if not len(tried):
         return choice, sorted(unsolved)
-    ptr = problem.agv_ptr
-    counts = np.diff(ptr)
+    lay = _layout(problem, comps, tried, sizes)
+    trace = _run_layers(problem, lay, tried, unsolved, max_states, max_rows)
+    _read_back(choice, problem.agv_ptr, lay, trace, tried, unsolved)
+    return choice, sorted(unsolved)
+
+
+@dataclass
+class _Layout:
+    """The tried components, their AGVs in positions (reverse Cuthill-McKee within each).
+
+    Attributes:
+        comp_agv: ``(C, L)`` AGV at position j of component c (−1 past its size).
+        csize: ``(C,)`` AGVs of each component.
+        last: ``(C, L)`` latest position of a neighbour of the AGV at position j (−1: none).
+        conflicts_with: the conflict test of :func:`_conflict_test`.
+    """
+
+    comp_agv: np.ndarray
+    csize: np.ndarray
+    last: np.ndarray
+    conflicts_with: Callable
+
+
+def _layout(problem, comps: list[np.ndarray], tried: np.ndarray, sizes: np.ndarray
+            ) -> _Layout:
+    n = problem.num_agvs
     # Component (local index 0..C-1) of every AGV taking part; -1 elsewhere.
     C = len(tried)
     comp_of = np.full(n, -1, dtype=np.int64)
@@ -86,7 +113,28 @@ def solve_components(problem, comps: list[np.ndarray], max_states: int = 2048,
     if len(e):
         np.maximum.at(last, (comp_of[e[:, 0]], pos[e[:, 0]]), pos[e[:, 1]])
         np.maximum.at(last, (comp_of[e[:, 1]], pos[e[:, 1]]), pos[e[:, 0]])
-    conflicts_with = _conflict_test(problem, conf, comp_of, pos, comp_agv)
+    return _Layout(comp_agv, csize, last, _conflict_test(problem, conf, comp_of, pos, comp_agv))
+
+
+@dataclass
+class _Trace:
+    """What the layers leave to read the optima back: per layer, each kept state's parent
+    index and μ; per finished component, its layer and state index; the components still
+    alive (not given up)."""
+
+    par_layers: list[np.ndarray] = field(default_factory=list)
+    mu_layers: list[np.ndarray] = field(default_factory=list)
+    fin_comp: list[np.ndarray] = field(default_factory=list)
+    fin_layer: list[np.ndarray] = field(default_factory=list)
+    fin_idx: list[np.ndarray] = field(default_factory=list)
+    alive: np.ndarray | None = None
+
+
+def _run_layers(problem, lay: _Layout, tried: np.ndarray, unsolved: set, max_states: int,
+                max_rows: int) -> _Trace:
+    """The DP, one layer (position) at a time; components given up go to ``unsolved``."""
+    C, L = lay.comp_agv.shape
+    counts = np.diff(problem.agv_ptr)
     # States of the current layer: component, value, index in the previous layer's list, and
     # F: local μ of the positions ``fcols`` that some component still needs (its frontier).
     # Each layer's list keeps (parent index, μ) only; the optimum is read back at the end.
@@ -95,64 +143,29 @@ def solve_components(problem, comps: list[np.ndarray], max_states: int = 2048,
     st_prev = np.full(C, -1, dtype=np.int64)
     F = np.empty((C, 0), dtype=np.int16)
     fcols = np.empty(0, dtype=np.int64)
-    par_layers: list[np.ndarray] = []
-    mu_layers: list[np.ndarray] = []
-    fin_comp, fin_layer, fin_idx = [], [], []
-    alive = np.ones(C, dtype=bool)
+    trace = _Trace(alive=np.ones(C, dtype=bool))
+    alive = trace.alive
     mu_bits = int(counts.max()).bit_length()  # μ + 1 in 0..max count
     comp_bits = int(C).bit_length()
     for k in range(L):
-        g = comp_agv[st_comp, k]
+        g = lay.comp_agv[st_comp, k]
         m = counts[g]
         if int(m.sum()) > max_rows:  # too much work at once: give up the largest components
-            per = np.bincount(st_comp, weights=m, minlength=C)
-            big = np.argsort(-per, kind="stable")
-            n_drop = int(np.searchsorted(np.cumsum(per[big]), m.sum() - max_rows)) + 1
-            alive[big[:n_drop]] = False
-            unsolved.update(tried[big[:n_drop]].tolist())
-            keep = alive[st_comp]
+            keep = _drop_largest(st_comp, m, C, max_rows, alive, unsolved, tried)
             st_comp, st_val, st_prev, F = st_comp[keep], st_val[keep], st_prev[keep], F[keep]
             g, m = g[keep], m[keep]
             if not len(st_comp):
                 break
-        # Extend every state by the candidates of the AGV at position k of its component.
-        rep = np.repeat(np.arange(len(st_comp)), m)
-        mu = np.arange(len(rep)) - np.repeat(np.cumsum(m) - m, m)
-        cand = ptr[g][rep] + mu
-        comp = st_comp[rep]
-        # Conflicts with assigned AGVs that have a neighbour at position k or later (all of
-        # them are in the frontier).
-        r, q = np.nonzero((last[:, fcols] >= k)[comp])
-        if len(r):
-            j = fcols[q]
-            bad = conflicts_with(cand[r], k - j, comp[r], j, F[rep[r], q])
-            ok = np.ones(len(rep), dtype=bool)
-            ok[r[bad]] = False
-            rep, comp, mu, cand = rep[ok], comp[ok], mu[ok], cand[ok]
+        rep, comp, mu, cand = _extend(problem.agv_ptr, lay, k, st_comp, g, m, F, fcols)
         val = st_val[rep] + problem.weights[cand]
         # The frontier after this layer: positions ≤ k with a neighbour after k.
         nxt = np.r_[fcols, k]
-        act = (last[:, nxt] > k)[comp]
+        act = (lay.last[:, nxt] > k)[comp]
         kept_cols = np.flatnonzero(act.any(axis=0))
         need = nxt[kept_cols]
         Fn = np.concatenate([F[rep], mu[:, None].astype(np.int16)], axis=1)[:, kept_cols]
-        # Merge states that agree on every AGV still active after this layer; the best
-        # (first after sorting by value, descending; ties in state order) is kept.
         keyed = np.where(act[:, kept_cols], Fn + 1, 0).astype(np.int64)
-        if comp_bits + mu_bits * len(need) <= PACK_BITS:  # the key packed exactly in an int64
-            code = comp.astype(np.int64) << (mu_bits * len(need))
-            for c in range(len(need)):
-                code |= keyed[:, c] << (mu_bits * c)
-            srt = np.lexsort((-val, code))
-            code = code[srt]
-            first = np.ones(len(srt), dtype=bool)
-            first[1:] = code[1:] != code[:-1]
-        else:
-            srt = np.lexsort((-val, *keyed.T[::-1], comp))
-            c2, kd = comp[srt], keyed[srt]
-            first = np.ones(len(srt), dtype=bool)
-            first[1:] = (c2[1:] != c2[:-1]) | (kd[1:] != kd[:-1]).any(axis=1)
-        keep = srt[first]
+        keep = _best_per_key(comp, val, keyed, comp_bits, mu_bits)
         # Components with too many states are left to the ILP solver.
         per = np.bincount(comp[keep], minlength=C)
         over = np.flatnonzero(per > max_states)
@@ -161,38 +174,95 @@ def solve_components(problem, comps: list[np.ndarray], max_states: int = 2048,
             unsolved.update(tried[over].tolist())
             keep = keep[alive[comp[keep]]]
         comp, val, Fn = comp[keep], val[keep], Fn[keep]
-        par_layers.append(st_prev[rep[keep]])
-        mu_layers.append(mu[keep].astype(np.int16))
+        trace.par_layers.append(st_prev[rep[keep]])
+        trace.mu_layers.append(mu[keep].astype(np.int16))
         # A component whose last AGV was placed has one state left: its optimum.
-        fin = csize[comp] == k + 1
-        fin_comp.append(comp[fin])
-        fin_layer.append(np.full(int(fin.sum()), k))
-        fin_idx.append(np.flatnonzero(fin))
+        fin = lay.csize[comp] == k + 1
+        trace.fin_comp.append(comp[fin])
+        trace.fin_layer.append(np.full(int(fin.sum()), k))
+        trace.fin_idx.append(np.flatnonzero(fin))
         live = np.flatnonzero(~fin)
         st_comp, st_val, st_prev, F = comp[live], val[live], live, Fn[live]
         fcols = need
         if not len(st_comp):
             break
+    return trace
+
+
+def _drop_largest(st_comp, m, C, max_rows, alive, unsolved, tried) -> np.ndarray:
+    """Give up the components with the most rows until the rest fit in ``max_rows``; the
+    states kept (a mask)."""
+    per = np.bincount(st_comp, weights=m, minlength=C)
+    big = np.argsort(-per, kind="stable")
+    n_drop = int(np.searchsorted(np.cumsum(per[big]), m.sum() - max_rows)) + 1
+    alive[big[:n_drop]] = False
+    unsolved.update(tried[big[:n_drop]].tolist())
+    return alive[st_comp]
+
+
+def _extend(ptr, lay: _Layout, k, st_comp, g, m, F, fcols):
+    """Every state extended by the candidates of the AGV at position k of its component,
+    keeping the extensions that conflict with no assigned AGV: ``(rep, comp, mu, cand)``
+    (parent state, component, local μ, global candidate of each extension)."""
+    rep = np.repeat(np.arange(len(st_comp)), m)
+    mu = np.arange(len(rep)) - np.repeat(np.cumsum(m) - m, m)
+    cand = ptr[g][rep] + mu
+    comp = st_comp[rep]
+    # Conflicts with assigned AGVs that have a neighbour at position k or later (all of
+    # them are in the frontier).
+    r, q = np.nonzero((lay.last[:, fcols] >= k)[comp])
+    if len(r):
+        j = fcols[q]
+        bad = lay.conflicts_with(cand[r], k - j, comp[r], j, F[rep[r], q])
+        ok = np.ones(len(rep), dtype=bool)
+        ok[r[bad]] = False
+        rep, comp, mu, cand = rep[ok], comp[ok], mu[ok], cand[ok]
+    return rep, comp, mu, cand
+
+
+def _best_per_key(comp, val, keyed, comp_bits, mu_bits) -> np.ndarray:
+    """Merge states that agree on every AGV still active after this layer (``keyed``: its
+    μ + 1, 0 where inactive): the indices of the best of each (first after sorting by value,
+    descending; ties in state order)."""
+    width = keyed.shape[1]
+    if comp_bits + mu_bits * width <= PACK_BITS:  # the key packed exactly in an int64
+        code = comp.astype(np.int64) << (mu_bits * width)
+        for c in range(width):
+            code |= keyed[:, c] << (mu_bits * c)
+        srt = np.lexsort((-val, code))
+        code = code[srt]
+        first = np.ones(len(srt), dtype=bool)
+        first[1:] = code[1:] != code[:-1]
+    else:
+        srt = np.lexsort((-val, *keyed.T[::-1], comp))
+        c2, kd = comp[srt], keyed[srt]
+        first = np.ones(len(srt), dtype=bool)
+        first[1:] = (c2[1:] != c2[:-1]) | (kd[1:] != kd[:-1]).any(axis=1)
+    return srt[first]
+
+
+def _read_back(choice, ptr, lay: _Layout, trace: _Trace, tried, unsolved) -> None:
+    """Write each finished component's optimum into ``choice``, last layer first, following
+    the parent indices; a component that lost every state goes to ``unsolved``."""
     none = [np.empty(0, dtype=np.int64)]
-    dc = np.concatenate(fin_comp + none)
-    dl = np.concatenate(fin_layer + none)
-    di = np.concatenate(fin_idx + none)
+    dc = np.concatenate(trace.fin_comp + none)
+    dl = np.concatenate(trace.fin_layer + none)
+    di = np.concatenate(trace.fin_idx + none)
     # A component that lost every state (no feasible assignment) goes to the ILP solver too,
     # which reports it.
-    lost = np.ones(C, dtype=bool)
+    lost = np.ones(len(lay.csize), dtype=bool)
     lost[dc] = False
-    unsolved.update(tried[lost & alive].tolist())
+    unsolved.update(tried[lost & trace.alive].tolist())
     # Read the optima back, last layer first, following the parent indices.
     cur_c = np.empty(0, dtype=np.int64)
     cur_i = np.empty(0, dtype=np.int64)
-    for k in range(len(mu_layers) - 1, -1, -1):
+    for k in range(len(trace.mu_layers) - 1, -1, -1):
         at = dl == k
         cur_c = np.r_[cur_c, dc[at]]
         cur_i = np.r_[cur_i, di[at]]
-        agvs = comp_agv[cur_c, k]
-        choice[agvs] = ptr[agvs] + mu_layers[k][cur_i]
-        cur_i = par_layers[k][cur_i]
-    return choice, sorted(unsolved)
+        agvs = lay.comp_agv[cur_c, k]
+        choice[agvs] = ptr[agvs] + trace.mu_layers[k][cur_i]
+        cur_i = trace.par_layers[k][cur_i]
 
 
 def _conflict_test(problem, conf, comp_of, pos, comp_agv):

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from ..core.problem import greedy_repair
+from ..core.repair import greedy_repair
 from .base import Backend, SolveResult, check_seed, check_time_limit, empty_result
 
 

@@ -66,33 +66,8 @@ class HighsBackend(Backend):
             self._highs = highspy.Highs()  # prints its banner once, at creation
         h = self._highs
         h.clearModel()
-        h.setOptionValue("output_flag", False)
-        h.setOptionValue("time_limit", time_limit_s)
-        h.setOptionValue("threads", 1)
-        if seed is not None:
-            h.setOptionValue("random_seed", seed % (2**31 - 1))
-        integral = bool(np.all(ilp.c == np.round(ilp.c)))
-        # Integer weights: a solution within < 1 of the bound is optimal, so stop there.
-        h.setOptionValue("mip_abs_gap", 0.999 if integral else 1e-6)
-        h.setOptionValue("mip_rel_gap", 0.0 if integral else 1e-9)
-        lp = highspy.HighsLp()
-        lp.num_col_ = A
-        mat = ilp.a_eq if ilp.a_ub.shape[0] == 0 else _vstack(ilp.a_eq, ilp.a_ub)
-        m_eq = ilp.a_eq.shape[0]
-        lp.num_row_ = mat.shape[0]
-        lp.col_cost_ = -ilp.c  # HiGHS minimises
-        lp.col_lower_ = np.zeros(A)
-        lp.col_upper_ = np.ones(A)
-        lp.row_lower_ = np.r_[np.ones(m_eq), np.full(mat.shape[0] - m_eq, -np.inf)]
-        lp.row_upper_ = np.ones(mat.shape[0])
-        csc = mat.tocsc()
-        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-        lp.a_matrix_.start_ = csc.indptr
-        lp.a_matrix_.index_ = csc.indices
-        lp.a_matrix_.value_ = csc.data
-        lp.a_matrix_.num_col_ = A
-        lp.a_matrix_.num_row_ = mat.shape[0]
-        lp.integrality_ = [highspy.HighsVarType.kInteger] * A
+        _highs_options(h, ilp, time_limit_s, seed)
+        lp = _highs_lp(highspy, ilp, A)
         t1 = time.perf_counter()
         optimal_status = highspy.HighsModelStatus.kOptimal
 
@@ -138,6 +113,43 @@ class HighsBackend(Backend):
         h.run()
         x = np.asarray(h.getSolution().col_value)
         return x if len(x) == lp.num_col_ else None
+
+
+def _highs_options(h, ilp, time_limit_s: float, seed: int | None) -> None:
+    """Quiet, one thread, the time limit and seed; gaps that stop at a proven optimum."""
+    h.setOptionValue("output_flag", False)
+    h.setOptionValue("time_limit", time_limit_s)
+    h.setOptionValue("threads", 1)
+    if seed is not None:
+        h.setOptionValue("random_seed", seed % (2**31 - 1))
+    integral = bool(np.all(ilp.c == np.round(ilp.c)))
+    # Integer weights: a solution within < 1 of the bound is optimal, so stop there.
+    h.setOptionValue("mip_abs_gap", 0.999 if integral else 1e-6)
+    h.setOptionValue("mip_rel_gap", 0.0 if integral else 1e-9)
+
+
+def _highs_lp(highspy, ilp, A: int):
+    """The ILP as a ``highspy.HighsLp`` of ``A`` binary columns (minimising −c·x), equality
+    rows first."""
+    lp = highspy.HighsLp()
+    lp.num_col_ = A
+    mat = ilp.a_eq if ilp.a_ub.shape[0] == 0 else _vstack(ilp.a_eq, ilp.a_ub)
+    m_eq = ilp.a_eq.shape[0]
+    lp.num_row_ = mat.shape[0]
+    lp.col_cost_ = -ilp.c  # HiGHS minimises
+    lp.col_lower_ = np.zeros(A)
+    lp.col_upper_ = np.ones(A)
+    lp.row_lower_ = np.r_[np.ones(m_eq), np.full(mat.shape[0] - m_eq, -np.inf)]
+    lp.row_upper_ = np.ones(mat.shape[0])
+    csc = mat.tocsc()
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_ = csc.indptr
+    lp.a_matrix_.index_ = csc.indices
+    lp.a_matrix_.value_ = csc.data
+    lp.a_matrix_.num_col_ = A
+    lp.a_matrix_.num_row_ = mat.shape[0]
+    lp.integrality_ = [highspy.HighsVarType.kInteger] * A
+    return lp
 
 
 def _vstack(a, b):

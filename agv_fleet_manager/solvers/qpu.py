@@ -253,8 +253,6 @@ class QpuBackend(QuboBackend):
         """
         dimod = lazy_import("dimod", "dimod")
         embedding = lazy_import("dwave.embedding", "dwave-system")
-        from dwave.embedding.chain_strength import uniform_torque_compensation
-
         sampler = self.sampler
         rng = np.random.default_rng(seed)
         t0 = time.perf_counter()
@@ -263,38 +261,10 @@ class QpuBackend(QuboBackend):
             timeout_s=min(self.embedding_timeout_s, max(0.1, deadline - t0)))
         t_embed = time.perf_counter() - t0
         spin = bqm.change_vartype(dimod.SPIN, inplace=False)
-        chain_strength = float(uniform_torque_compensation(
-            spin, emb, prefactor=self.chain_strength_prefactor)) if len(spin.quadratic) else 1.0
-        _, adjacency = self._target()
-        target = embedding.embed_bqm(spin, emb, adjacency, chain_strength=chain_strength)
-        props = sampler.properties
-        h_range = tuple(props.get("h_range", (-2.0, 2.0)))
-        j_range = tuple(props.get("j_range", (-1.0, 1.0)))
-        scale = float(target.normalize(bias_range=h_range, quadratic_range=j_range))
-        params = {"num_reads": 0, "annealing_time": self.annealing_time_us,
-                  "auto_scale": False, "answer_mode": "raw"}
-        per_call = self.reads_per_call or num_reads
-        done, sets, qpu_access_us = 0, [], 0.0
+        target, chain_strength, scale, h_range, j_range = self._embed(sampler, spin, emb)
         mock = self.is_mock
-        while done < num_reads:
-            n = min(per_call, num_reads - done)
-            params["num_reads"] = n
-            if mock and seed is not None and hasattr(sampler, "substitute_kwargs"):
-                sampler.substitute_kwargs["seed"] = int(rng.integers(2**31 - 1))
-            with warnings.catch_warnings():
-                # The mock warns about QPU parameters it accepts but does not emulate.
-                warnings.simplefilter("ignore", UserWarning)
-                try:
-                    ss = sampler.sample(target, **params)
-                    ss.resolve()
-                except Exception as exc:
-                    raise BackendError(f"qpu: sampling failed: {type(exc).__name__}: {exc}"
-                                       ) from exc
-            qpu_access_us += float(ss.info.get("timing", {}).get("qpu_access_time", 0.0))
-            sets.append(ss)
-            done += n
-            if time.perf_counter() >= deadline:
-                break
+        sets, done, qpu_access_us = self._read(sampler, target, num_reads, seed, rng,
+                                               deadline, mock)
         raw = dimod.concatenate(sets) if len(sets) > 1 else sets[0]
         unembedded = embedding.unembed_sampleset(
             raw, emb, spin, chain_break_method=embedding.majority_vote,
@@ -320,6 +290,57 @@ class QpuBackend(QuboBackend):
             "stopped_by_time": done < num_reads,
         }
         return unembedded.change_vartype(dimod.BINARY, inplace=False), info
+
+    def _embed(self, sampler, spin, emb: dict):
+        """The Ising model ``spin`` embedded with chains of uniform torque compensation and
+        rescaled into the QPU's ranges: ``(target, chain_strength, scale, h_range,
+        j_range)``."""
+        embedding = lazy_import("dwave.embedding", "dwave-system")
+        from dwave.embedding.chain_strength import uniform_torque_compensation
+
+        chain_strength = float(uniform_torque_compensation(
+            spin, emb, prefactor=self.chain_strength_prefactor)) if len(spin.quadratic) else 1.0
+        _, adjacency = self._target()
+        target = embedding.embed_bqm(spin, emb, adjacency, chain_strength=chain_strength)
+        props = sampler.properties
+        h_range = tuple(props.get("h_range", (-2.0, 2.0)))
+        j_range = tuple(props.get("j_range", (-1.0, 1.0)))
+        scale = float(target.normalize(bias_range=h_range, quadratic_range=j_range))
+        return target, chain_strength, scale, h_range, j_range
+
+    def _read(self, sampler, target, num_reads: int, seed: int | None,
+              rng: np.random.Generator, deadline: float, mock: bool
+              ) -> tuple[list, int, float]:
+        """Anneal ``target`` in calls of ``reads_per_call`` reads until ``num_reads`` or the
+        deadline: ``(samplesets, reads done, QPU access time in µs)``.
+
+        Raises:
+            BackendError: the sampler failed.
+        """
+        params = {"num_reads": 0, "annealing_time": self.annealing_time_us,
+                  "auto_scale": False, "answer_mode": "raw"}
+        per_call = self.reads_per_call or num_reads
+        done, sets, qpu_access_us = 0, [], 0.0
+        while done < num_reads:
+            n = min(per_call, num_reads - done)
+            params["num_reads"] = n
+            if mock and seed is not None and hasattr(sampler, "substitute_kwargs"):
+                sampler.substitute_kwargs["seed"] = int(rng.integers(2**31 - 1))
+            with warnings.catch_warnings():
+                # The mock warns about QPU parameters it accepts but does not emulate.
+                warnings.simplefilter("ignore", UserWarning)
+                try:
+                    ss = sampler.sample(target, **params)
+                    ss.resolve()
+                except Exception as exc:
+                    raise BackendError(f"qpu: sampling failed: {type(exc).__name__}: {exc}"
+                                       ) from exc
+            qpu_access_us += float(ss.info.get("timing", {}).get("qpu_access_time", 0.0))
+            sets.append(ss)
+            done += n
+            if time.perf_counter() >= deadline:
+                break
+        return sets, done, qpu_access_us
 
     def sample(self, problem, *, time_limit_s, seed):
         deadline = time.perf_counter() + time_limit_s
