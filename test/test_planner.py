@@ -1,9 +1,11 @@
-"""The receding-horizon planner: fallbacks and the safety gate."""
+"""The receding-horizon planner through the cycle: backups, the one validator and the one
+fallback ladder (control/cycle.py), the safety gate."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from agv_fleet_manager.control.cycle import PlanningCycle
 from agv_fleet_manager.control.planner import PlannerOptions, RecedingHorizonPlanner
 from agv_fleet_manager.core import (
     AgvSnapshot,
@@ -67,62 +69,68 @@ def big_problem(n_agvs=400):
     return build_problem(cells, FleetSnapshot(tuple(agvs)), cfg)
 
 
+def _cycle(cells, config, planner):
+    return PlanningCycle(planner, cells, config)
+
+
 def test_backup_used_when_backend_unavailable(paper_cells, config):
     pl = RecedingHorizonPlanner(paper_cells, config, Unavailable(), get_backend("highs"))
-    plan = pl.plan(_queue(paper_cells))
-    assert plan.backend == "highs"
-    assert "no API token" in plan.fallback
-    assert plan.validation.ok
+    out = _cycle(paper_cells, config, pl).run_inline(_queue(paper_cells))
+    assert out.plan.backend == "highs"
+    assert "no API token" in out.fallback
+    assert out.validation_ok and out.plan.validation.ok and not out.rejected
 
 
 def test_everything_fails_means_hold(paper_cells, config):
     pl = RecedingHorizonPlanner(paper_cells, config, Unavailable(), None)
-    plan = pl.plan(_queue(paper_cells))
-    assert plan.backend == "hold" and "hold in place" in plan.fallback
-    assert (plan.trajectories == plan.trajectories[:, :1]).all()
-    assert plan.validation.ok
+    out = _cycle(paper_cells, config, pl).run_inline(_queue(paper_cells))
+    assert out.plan.backend == "hold" and out.fallback.startswith("hold in place")
+    assert "no API token" in out.fallback
+    assert (out.plan.trajectories == out.plan.trajectories[:, :1]).all()
+    assert out.validation_ok
 
 
 def test_validator_rejection_never_published(paper_cells, config):
     pl = RecedingHorizonPlanner(paper_cells, config, Liar(), None)
     snap = _queue(paper_cells, n=3, gap=3)
-    plan = pl.plan(snap)
-    assert "validator rejected liar" in plan.fallback
-    assert plan.validation.ok
-    assert plan.backend in ("hold", "previous")
+    out = _cycle(paper_cells, config, pl).run_inline(snap)
+    assert "validator rejected liar's plan" in out.fallback and out.rejected
+    assert out.validation_ok
+    assert out.plan.backend in ("hold", "previous")
 
 
 def test_previous_remainder_used_after_a_good_plan(paper_cells, config):
     good = get_backend("highs")
     pl = RecedingHorizonPlanner(paper_cells, config, good, None, PlannerOptions(seed=0))
+    cycle = _cycle(paper_cells, config, pl)
     snap = _queue(paper_cells, n=2, gap=3)  # at the separation: the liar's plan is unsafe
-    first = pl.plan(snap)
-    assert first.fallback == "" and first.advance_cells.sum() > 0
+    first = cycle.run_inline(snap)
+    assert first.fallback == "" and first.plan.advance_cells.sum() > 0
     # advance the fleet by the executed steps, then let the backend lie
     E = config.execute_steps
     loop = RouteDatabase(paper_cells).loop("circumference")
     moved = []
-    for a, traj in zip(snap.agvs, first.trajectories):
+    for a, traj in zip(snap.agvs, first.plan.trajectories):
         k = a.path_ahead.index(int(traj[E]))
         start = loop.index(a.path_ahead[0]) + k
         moved.append(AgvSnapshot(a.agv_id, tuple(loop[start:start + 20])))
     pl.set_backend(Liar())
-    second = pl.plan(FleetSnapshot(tuple(moved), cycle=1))
-    assert second.validation.ok
-    assert second.backend == "previous", second.fallback
-    assert "validator rejected liar" in second.fallback
-    rest = first.trajectories[:, E:]
+    second = cycle.run_inline(FleetSnapshot(tuple(moved), time_s=config.period_s, cycle=1))
+    assert second.validation_ok and second.rejected
+    assert second.plan.backend == "previous", second.fallback
+    assert second.fallback.startswith("previous plan's remainder: validator rejected liar")
+    rest = first.plan.trajectories[:, E:]
     pad = np.repeat(rest[:, -1:], E, axis=1)
     want = np.concatenate([rest, pad], axis=1)[:, : config.horizon_steps + 1]
-    assert np.array_equal(second.trajectories, want)
+    assert np.array_equal(second.plan.trajectories, want)
 
 
 def test_unsafe_snapshot_means_emergency_hold(paper_cells, config):
     pl = RecedingHorizonPlanner(paper_cells, config, get_backend("highs"), None)
-    plan = pl.plan(_queue(paper_cells, n=3, gap=1))
-    assert plan.backend == "hold" and plan.fallback.startswith("emergency hold")
-    assert plan.info["emergency"]
-    assert plan.validation.ok  # pre-existing closeness tolerated only because all hold
+    out = _cycle(paper_cells, config, pl).run_inline(_queue(paper_cells, n=3, gap=1))
+    assert out.plan.backend == "hold" and out.fallback.startswith("emergency hold")
+    assert out.plan.info["emergency"]
+    assert out.validation_ok  # pre-existing closeness tolerated only because all hold
 
 
 def test_priority_rule_changes_who_goes_first(paper_cells):
@@ -138,8 +146,10 @@ def test_priority_rule_changes_who_goes_first(paper_cells):
     plain = RecedingHorizonPlanner(paper_cells, PlanningConfig(), get_backend("highs"))
     prio = RecedingHorizonPlanner(paper_cells, PlanningConfig(priority_rule=True),
                                   get_backend("highs"))
-    a, b = plain.plan(snap), prio.plan(snap)
-    assert a.validation.ok and b.validation.ok
+    a = _cycle(paper_cells, PlanningConfig(), plain).run_inline(snap)
+    b = _cycle(paper_cells, PlanningConfig(priority_rule=True), prio).run_inline(snap)
+    assert a.validation_ok and b.validation_ok and not (a.fallback or b.fallback)
+    a, b = a.plan, b.plan
     assert b.advance_cells[1] >= a.advance_cells[1]
     assert b.advance_cells[1] > 0
 
@@ -153,7 +163,7 @@ def test_gurobi_licence_limit_falls_back_to_backup():
         pytest.skip(availability("gurobi").reason)
     p = big_problem(n_agvs=400)
     pl = RecedingHorizonPlanner(p.cells, p.config, get_backend("gurobi"), get_backend("highs"))
-    plan = pl.plan(p.snapshot)
-    assert plan.validation.ok
-    if plan.backend == "highs":
-        assert "size-limited licence" in plan.fallback
+    out = PlanningCycle(pl, p.cells, p.config).run_inline(p.snapshot)
+    assert out.validation_ok
+    if out.plan.backend == "highs":
+        assert "size-limited licence" in out.fallback

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from agv_fleet_manager.control.factory import make_controller
-from agv_fleet_manager.core import CellGraph, Plan, PlanValidator
-from agv_fleet_manager.core.warehouse import warehouse_plant
+from agv_fleet_manager.core import CellGraph, Plan, PlanValidator, RouteDatabase
+from agv_fleet_manager.core.generators import warehouse_plant
 from agv_fleet_manager.sim.figures import waiting_map
 from agv_fleet_manager.sim.scenarios import separated_starts
 from agv_fleet_manager.sim.simulator import OneShot, Simulator
@@ -217,8 +217,8 @@ def check_against_record(r, rec: Recorder, plant, cells, config, duration_s: flo
     assert r.fallbacks == got.fallbacks
     assert r.validator_rejections == got.rejections
     # The latency a plan reports is time spent inside the plan call, and the run took them all.
-    for _, plan, wall in rec.calls:
-        assert 0.0 < plan.timing_s["total"] <= wall
+    for _, plan, wall in rec.calls:  # the cycle adds the validation time to the total
+        assert 0.0 < plan.timing_s["total"] - plan.timing_s["validate"] <= wall
     assert r.wall_s >= sum(wall for _, _, wall in rec.calls)
     return got
 
@@ -236,8 +236,8 @@ def test_short_run_is_safe_and_measured(paper_plant, paper_cells, config, name):
 
 
 class Reckless:
-    """Drives every AGV at full speed whatever is ahead, never validated: a controller the
-    simulator must catch."""
+    """Drives every AGV at full speed whatever is ahead: a controller whose plans the cycle's
+    validator must stop."""
 
     name = "reckless"
 
@@ -252,14 +252,38 @@ class Reckless:
                     {"total": time.perf_counter() - t0})
 
 
-def test_simulator_detects_collisions_it_did_not_cause(paper_plant, paper_cells, config):
-    rec = Recorder(Reckless(config.horizon_steps))
-    r = Simulator(paper_plant, paper_cells, config, rec, substeps=4).run(300)
-    check_against_record(r, rec, paper_plant, paper_cells, config, 300)
-    assert r.collisions > 0
-    assert r.near_misses > 0
-    assert r.min_distance_m < paper_plant.params.agv_length_m
-    assert r.waiting_rate == 0.0  # always at full speed
+def test_reckless_plans_are_never_executed(paper_plant, paper_cells, config):
+    """Every cycle goes through the one validator and fallback ladder, in the simulator as
+    in the node: a controller that drives into others is rejected, and nobody collides."""
+    r = Simulator(paper_plant, paper_cells, config, Reckless(config.horizon_steps),
+                  substeps=4).run(300)
+    assert r.validator_rejections > 0 and r.fallbacks >= r.validator_rejections
+    assert r.collisions == 0 and r.near_misses == 0
+
+
+def test_safety_meter_detects_contact_and_near_misses(paper_plant, paper_cells, config):
+    """The simulator's own safety measurement, fed motion directly (no planner): two AGVs
+    driven into each other along the circumference are one contact episode; a pair that
+    stays one cell closer than the safety distance is a near miss."""
+    from agv_fleet_manager.sim.simulator import SafetyMeter
+
+    meter = SafetyMeter(paper_cells, config, paper_plant.params.agv_length_m, substeps=4)
+    loop = RouteDatabase(paper_cells).loop("circumference")
+    contact, near = set(), set()
+    # b four cells (2 m) ahead of a; a catches up one cell (0.5 m) per step while b stands
+    a0, b = 0, 4
+    got = []
+    for k in range(3):
+        prev = np.array([loop[a0 + k], loop[b]])
+        new = np.array([loop[a0 + k + 1], loop[b]])
+        got.append(meter.check(prev, new, contact, near))
+    (c1, n1, _), (c2, n2, d2), (c3, n3, d3) = got
+    assert (c1, n1) == (0, 0)  # 1.5 m apart: at the safety distance
+    assert (c2, n2) == (0, 1) and d2 == pytest.approx(1.0)  # 1.0 m: too close, no contact
+    assert (c3, n3) == (1, 0) and d3 == pytest.approx(0.5)  # 0.5 m < 1 m bodies: contact
+    # the same episode goes on: not counted again
+    still = np.array([loop[a0 + 3], loop[b]])
+    assert meter.check(still, still, contact, near)[:2] == (0, 0)
 
 
 def test_deadlock_counting(paper_plant, paper_cells, config):

@@ -22,7 +22,6 @@ import numpy as np
 
 from ..core.cells import CellGraph
 from ..core.types import FleetSnapshot, Plan, PlanningConfig
-from ..core.validator import PlanValidator
 
 
 class ConventionalController:
@@ -51,8 +50,6 @@ class ConventionalController:
             self.zone_cells.append(members)
         self.sep = config.min_separation_cells
         self._near = cells.balls(self.sep - 1)  # cells closer than the separation
-        self.validator = PlanValidator(cells, config.safety_distance_m, config.speed_mps,
-                                       config.dt_s)
         self._waited: dict[str, int] = {}
 
     def _too_close(self, cell: int, occupied: np.ndarray) -> bool:
@@ -61,23 +58,14 @@ class ConventionalController:
 
     def plan(self, snapshot: FleetSnapshot) -> Plan:
         t0 = time.perf_counter()
-        K = self.config.horizon_steps
         agvs = snapshot.agvs
         traj = self._roll_forward(agvs)
-        tv = time.perf_counter()
-        verdict = self.validator.validate(snapshot, traj)
-        fallback = ""
-        if not verdict.ok:  # never publish what the validator rejects
-            fallback = (
-                f"hold in place: validator rejected the rule-based plan: {verdict.summary()}"
-            )
-            traj = np.repeat(traj[:, :1], K + 1, axis=1)
-            verdict = self.validator.validate(snapshot, traj, allow_preexisting=True)
         adv = (traj[:, 1:] != traj[:, :-1]).sum(axis=1)
+        dt = time.perf_counter() - t0
+        # validated, with the fallbacks, by the cycle (cycle.py), as every controller's plan
         return Plan(snapshot.cycle, tuple(a.agv_id for a in agvs), traj, adv,
-                    float(adv.sum()), self.name, fallback, verdict,
-                    {"build": 0.0, "solve": tv - t0, "validate": time.perf_counter() - tv,
-                     "total": time.perf_counter() - t0})
+                    float(adv.sum()), self.name, "", None,
+                    {"build": 0.0, "solve": dt, "total": dt})
 
     def _roll_forward(self, agvs) -> np.ndarray:
         """``(n, K+1)`` cells of the AGVs under the rules over the horizon; remembers how

@@ -1,6 +1,11 @@
-"""One planning cycle with a deadline: the controller runs on a worker thread, and whatever
-comes back is checked by an independent validator before it may be handed out; a late,
-failed or rejected plan falls back to the previous plan's remainder or to holding."""
+"""One planning cycle: the controller plans (on a worker thread with a deadline, or inline for
+lockstep hosts), and whatever comes back is checked once by an independent validator before
+it may be handed out; a late, failed, infeasible or rejected plan goes down the one fallback
+ladder: the previous plan's remainder if it still validates, else everyone holds.
+
+Controllers only plan: they neither validate nor fall back (a controller that finds nothing
+feasible raises :class:`NoPlanError`), so every host gets the same check and the same ladder.
+"""
 
 from __future__ import annotations
 
@@ -17,6 +22,11 @@ from ..core.types import FleetSnapshot, Plan, PlanningConfig
 from ..core.validator import PlanValidator
 
 
+class NoPlanError(RuntimeError):
+    """A controller found no feasible plan (every backend failed or found none); the
+    message says why. The cycle then falls back."""
+
+
 @dataclass
 class CycleOutcome:
     """A cycle's plan (always validated) and what happened."""
@@ -27,6 +37,7 @@ class CycleOutcome:
     requested: str  # name of the controller asked
     validation_ok: bool
     notes: list[str] = field(default_factory=list)
+    rejected: bool = False  # the validator rejected the controller's plan (never handed out)
 
 
 class PlanningCycle:
@@ -78,7 +89,9 @@ class PlanningCycle:
     def shutdown(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
 
-    def run(self, snapshot: FleetSnapshot, deadline_s: float) -> CycleOutcome:
+    def _take_pending(self) -> tuple[object, str]:
+        """Switch to a controller set since the last cycle; (the controller, why a switch
+        failed or '')."""
         with self._lock:
             pending, self._pending = self._pending, None
         switch_error = ""
@@ -94,7 +107,12 @@ class PlanningCycle:
                 if self._busy is not None and not self._busy.done():
                     self._pool.shutdown(wait=False)  # abandon the stuck worker
                     self._pool, self._busy = self._new_pool(), None
-            controller = self._controller
+            return self._controller, switch_error
+
+    def run(self, snapshot: FleetSnapshot, deadline_s: float) -> CycleOutcome:
+        """The cycle with the controller on its worker, waiting at most ``deadline_s``
+        (wall s)."""
+        controller, switch_error = self._take_pending()
         requested = getattr(controller, "name", type(controller).__name__)
         t0 = time.perf_counter()
         notes: list[str] = [switch_error] if switch_error else []
@@ -110,24 +128,50 @@ class PlanningCycle:
             except concurrent.futures.TimeoutError:
                 self._busy = fut
                 why = f"{requested} missed its deadline of {deadline_s:g} s"
+            except NoPlanError as exc:
+                why = str(exc)
             except Exception as exc:  # a controller bug must not stop the fleet
                 why = f"{requested} failed: {type(exc).__name__}: {exc}"
-        solve_wall = time.perf_counter() - t0
-        fallback = ""
+        return self._finish(snapshot, plan, why, requested, time.perf_counter() - t0, notes)
+
+    def run_inline(self, snapshot: FleetSnapshot) -> CycleOutcome:
+        """The cycle with the controller on this thread and no deadline (lockstep hosts:
+        the simulator)."""
+        controller, switch_error = self._take_pending()
+        requested = getattr(controller, "name", type(controller).__name__)
+        notes: list[str] = [switch_error] if switch_error else []
+        t0 = time.perf_counter()
+        plan, why = None, ""
+        try:
+            plan = controller.plan(snapshot)
+        except NoPlanError as exc:
+            why = str(exc)
+        return self._finish(snapshot, plan, why, requested, time.perf_counter() - t0, notes)
+
+    def _finish(self, snapshot: FleetSnapshot, plan: Plan | None, why: str, requested: str,
+                solve_wall: float, notes: list[str]) -> CycleOutcome:
+        """Validate once; down the fallback ladder if there is no plan or it is rejected.
+        The plan's ``timing_s`` gets the validation time (``validate``, and in ``total``)."""
+        fallback, rejected = "", False
+        t_v = time.perf_counter()
         if plan is not None:
             verdict = self._check(snapshot, plan)
             if verdict is None:
                 fallback = plan.fallback
             else:
                 why = f"validator rejected {requested}'s plan: {verdict}"
-                plan = None
+                plan, rejected = None, True
         if plan is None:
             plan, used = self._fallback(snapshot)
             fallback = f"{used}: {why}"
             notes.append(fallback)
+            plan.timing_s["total"] = solve_wall
+        dt_v = time.perf_counter() - t_v
+        plan.timing_s["validate"] = dt_v
+        plan.timing_s["total"] = plan.timing_s.get("total", solve_wall) + dt_v
         ok = plan.validation is not None and plan.validation.ok
         self._discarded, self._previous = self._previous, (snapshot.time_s, plan)
-        return CycleOutcome(plan, fallback, solve_wall, requested, ok, notes)
+        return CycleOutcome(plan, fallback, solve_wall, requested, ok, notes, rejected)
 
     def hold(self, snapshot: FleetSnapshot, why: str) -> CycleOutcome:
         """Everyone holds this cycle (no solve), e.g. while an AGV's position is unknown."""

@@ -317,11 +317,12 @@ class FleetManager:
     def shutdown(self) -> None:
         self.cycle.shutdown()
 
-    def decide(self, snapshot: FleetSnapshot) -> Plan:
-        """The controller's plan for ``snapshot`` (lockstep hosts), adopted."""
-        plan = self.controller.plan(snapshot)
-        self.adopt(plan)
-        return plan
+    def decide(self, snapshot: FleetSnapshot) -> CycleOutcome:
+        """One cycle for lockstep hosts (the simulator): the controller's plan for
+        ``snapshot``, validated once, with the same fallbacks as from reports, adopted."""
+        out = self.cycle.run_inline(snapshot)
+        self.adopt(out.plan)
+        return out
 
     def adopt(self, plan: Plan) -> None:
         """The plan handed out: an AGV whose planned cells follow an offered detour takes it

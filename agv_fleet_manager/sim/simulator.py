@@ -233,11 +233,11 @@ class Simulator:
         step = cycle = 0
         while step < steps_total:
             snap = self.manager.snapshot(cycle, step * dt)
-            plan = self.manager.decide(snap)
-            tally.latencies.append(plan.timing_s.get("total", 0.0))
-            tally.fallbacks += bool(plan.fallback)
-            tally.rejections += plan.validation is not None and not plan.validation.ok
-            step = self._execute(plan.trajectories, step, steps_total, tally)
+            out = self.manager.decide(snap)
+            tally.latencies.append(out.plan.timing_s.get("total", 0.0))
+            tally.fallbacks += bool(out.fallback)
+            tally.rejections += out.rejected
+            step = self._execute(out.plan.trajectories, step, steps_total, tally)
             cycle += 1
             if progress is not None:
                 progress(min(step * dt, duration_s))
