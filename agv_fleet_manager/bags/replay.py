@@ -282,8 +282,6 @@ def recorded_planner(bag, plant):
 
 def replay(bag: str | Path, plant: str | None = None, progress=None) -> ReplayResult:
     """Replay ``bag`` offline; see the module doc."""
-    from ..control.factory import make_fleet_manager
-    from ..control.messages import build_commands
     from ..core.routes import RouteDatabase
 
     t_wall = time.perf_counter()
@@ -294,56 +292,79 @@ def replay(bag: str | Path, plant: str | None = None, progress=None) -> ReplayRe
     results: list[CycleResult] = []
     skipped: list[str] = []
     for ep in data.epochs:
-        k = ep.index
-        manager = make_fleet_manager(cfg, pl, cells, routes)  # a fresh planner per epoch
-        feed = InputFeed(data, ep)
-
-        def task_of(a, manager=manager):
-            tr = manager.tracker.tracks.get(a)
-            return tr.task.task_id if tr is not None and tr.task is not None else ""
-
-        try:
-            for cycle in sorted(set(ep.cmds) | set(ep.status)):
-                rec = ep.cmds.get(cycle)
-                st = ep.status.get(cycle)
-                t = getattr(st, "cycle_instant_s", 0.0) if st is not None else 0.0
-                t = t or (rec[0].stamp_s if rec else None)
-                if t is None:
-                    skipped.append(f"epoch {k} cycle {cycle}: its instant is not recorded")
-                    continue
-                _feed(manager, *feed.due(t, st, task_of))
-                if st is not None and not st.agv_count:
-                    skipped.append(f"epoch {k} cycle {cycle}: no plan: no AGV state")
-                    continue
-                out = manager.plan_cycle(t, cycle, stale_after_s=cfg.stale_after_s,
-                                         deadline_s=cfg.deadline_s,
-                                         require_all=cfg.require_all_agvs).outcome
-                if out is None:
-                    skipped.append(f"epoch {k} cycle {cycle}: no plan: no usable AGV state")
-                    continue
-                cmds = build_commands(out.plan, t, cells, cfg.planning.dt_s,
-                                      cfg.command_validity_s, cycle, cfg.frame_id)
-                note, diffs = "", []
-                if st is not None and st.backend == "previous":  # the node's late plan
-                    manager.discard()
-                    note = "ready late, not published by the planner: replayed and discarded"
-                elif rec:
-                    diffs = compare_commands(rec, cmds)
-                    manager.hand_out(out.plan, rec)  # what the AGVs were actually told
-                else:
-                    manager.hand_out(out.plan, cmds)
-                    note = ("published, but not in the bag (the recorder had not matched the "
-                            "planner's publishers yet): nothing to compare")
-                results.append(CycleResult(
-                    k, cycle, t, not diffs, bool(out.validation_ok), out.solve_wall_s,
-                    out.fallback, "" if st is None else st.fallback, diffs,
-                    compared=not note, note=note))
-                if progress:
-                    progress(results[-1])
-        finally:
-            manager.shutdown()
+        _replay_epoch(data, ep, cfg, cells, routes, results, skipped, progress)
     return ReplayResult(str(bag), pl.name, cfg.solver, cfg.seed, results,
                         time.perf_counter() - t_wall, skipped)
+
+
+def _replay_epoch(data: BagInputs, ep: Epoch, cfg, cells, routes, results: list[CycleResult],
+                  skipped: list[str], progress) -> None:
+    """Replay one epoch (one planner's lifetime in the bag) with a fresh planner; append each
+    cycle's result to ``results`` (and pass it to ``progress``) or why it was skipped to
+    ``skipped``."""
+    from ..control.factory import make_fleet_manager
+
+    manager = make_fleet_manager(cfg, data.plant, cells, routes)  # a fresh planner per epoch
+    feed = InputFeed(data, ep)
+
+    def task_of(a):
+        tr = manager.tracker.tracks.get(a)
+        return tr.task.task_id if tr is not None and tr.task is not None else ""
+
+    try:
+        for cycle in sorted(set(ep.cmds) | set(ep.status)):
+            res = _replay_cycle(manager, feed, task_of, ep, cycle, cfg, cells)
+            if isinstance(res, str):
+                skipped.append(f"epoch {ep.index} cycle {cycle}: {res}")
+                continue
+            results.append(res)
+            if progress:
+                progress(results[-1])
+    finally:
+        manager.shutdown()
+
+
+def _replay_cycle(manager, feed: InputFeed, task_of, ep: Epoch, cycle: int, cfg,
+                  cells) -> CycleResult | str:
+    """Feed the inputs due at one recorded cycle, plan it, build its commands as the node
+    does, compare them with the recorded ones, and hand out what the AGVs were told.
+
+    Returns:
+        The cycle's result, or why it was skipped.
+    """
+    from ..control.messages import build_commands
+
+    rec = ep.cmds.get(cycle)
+    st = ep.status.get(cycle)
+    t = getattr(st, "cycle_instant_s", 0.0) if st is not None else 0.0
+    t = t or (rec[0].stamp_s if rec else None)
+    if t is None:
+        return "its instant is not recorded"
+    _feed(manager, *feed.due(t, st, task_of))
+    if st is not None and not st.agv_count:
+        return "no plan: no AGV state"
+    out = manager.plan_cycle(t, cycle, stale_after_s=cfg.stale_after_s,
+                             deadline_s=cfg.deadline_s,
+                             require_all=cfg.require_all_agvs).outcome
+    if out is None:
+        return "no plan: no usable AGV state"
+    cmds = build_commands(out.plan, t, cells, cfg.planning.dt_s,
+                          cfg.command_validity_s, cycle, cfg.frame_id)
+    note, diffs = "", []
+    if st is not None and st.backend == "previous":  # the node's late plan
+        manager.discard()
+        note = "ready late, not published by the planner: replayed and discarded"
+    elif rec:
+        diffs = compare_commands(rec, cmds)
+        manager.hand_out(out.plan, rec)  # what the AGVs were actually told
+    else:
+        manager.hand_out(out.plan, cmds)
+        note = ("published, but not in the bag (the recorder had not matched the "
+                "planner's publishers yet): nothing to compare")
+    return CycleResult(
+        ep.index, cycle, t, not diffs, bool(out.validation_ok), out.solve_wall_s,
+        out.fallback, "" if st is None else st.fallback, diffs,
+        compared=not note, note=note)
 
 
 def check_commands(cmds, cells, cfg) -> tuple[bool, str]:

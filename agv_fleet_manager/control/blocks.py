@@ -251,32 +251,13 @@ class BlockTable:
         if len(set(ids)) != len(ids):
             dup = sorted({i for i in ids if ids.count(i) > 1})
             raise ValueError(f"duplicate AGV id(s) in the block table's input: {dup}")
-        released: list[tuple[AgvId, BlockId]] = []
-        for aid in sorted(set(self._held) - set(ids)):  # gone from the fleet
-            released.extend((aid, b) for b in sorted(self._held.pop(aid)))
-            self._asked.pop(aid, None)
-        for v in views:
-            held = self._held.setdefault(v.agv_id, set())
-            near = v.inside or (bool(v.runs)
-                                and v.runs[0][0].first - 1 - self.stop <= self.request_cells)
-            for b in sorted(held):
-                if b not in v.first or not near:
-                    held.discard(b)
-                    released.append((v.agv_id, b))
-        found: list[tuple[AgvId, BlockId]] = []
-        for v in views:
-            if v.inside and v.runs[0][0].block_id not in self._held[v.agv_id]:
-                self._held[v.agv_id].add(v.runs[0][0].block_id)
-                found.append((v.agv_id, v.runs[0][0].block_id))
+        released = self._release(views)
+        found = self._find_inside(views)
         holders: dict[BlockId, dict[AgvId, Visit]] = {}
         for v in views:
             for b in sorted(self._held[v.agv_id]):
                 holders.setdefault(b, {})[v.agv_id] = v.first[b]
-        conflicts = []
-        for b in sorted(holders):
-            why = visit_conflict(self.blocks[b], holders[b])
-            if why is not None:
-                conflicts.append(BlockConflict(b, self.blocks[b].name, tuple(holders[b]), why))
+        conflicts = self._conflicts(holders)
         conflicted = {c.block_id: c.reason for c in conflicts}
         granted, waits, unchecked = self._serve(views, holders, conflicted, priority)
         allowed = {v.agv_id: self._allowed(v) for v in views}
@@ -292,6 +273,51 @@ class BlockTable:
             conflicts=tuple(conflicts),
             unchecked_exits=tuple(unchecked),
         )
+
+    def _release(self, views: list[_View]) -> list[tuple[AgvId, BlockId]]:
+        """Drop the grants of AGVs gone from the fleet; then each AGV's grants of blocks no
+        longer in its path's first run, or all of them when it is outside that run and its
+        stop line is beyond ``request_cells`` (module docstring, Hold).
+
+        Returns:
+            The (AGV, block) grants dropped.
+        """
+        ids = {v.agv_id for v in views}
+        released: list[tuple[AgvId, BlockId]] = []
+        for aid in sorted(set(self._held) - ids):  # gone from the fleet
+            released.extend((aid, b) for b in sorted(self._held.pop(aid)))
+            self._asked.pop(aid, None)
+        for v in views:
+            held = self._held.setdefault(v.agv_id, set())
+            near = v.inside or (bool(v.runs)
+                                and v.runs[0][0].first - 1 - self.stop <= self.request_cells)
+            for b in sorted(held):
+                if b not in v.first or not near:
+                    held.discard(b)
+                    released.append((v.agv_id, b))
+        return released
+
+    def _find_inside(self, views: list[_View]) -> list[tuple[AgvId, BlockId]]:
+        """Grant each AGV the block it already stands in (a restart, the first cycle).
+
+        Returns:
+            The (AGV, block) grants added.
+        """
+        found: list[tuple[AgvId, BlockId]] = []
+        for v in views:
+            if v.inside and v.runs[0][0].block_id not in self._held[v.agv_id]:
+                self._held[v.agv_id].add(v.runs[0][0].block_id)
+                found.append((v.agv_id, v.runs[0][0].block_id))
+        return found
+
+    def _conflicts(self, holders: dict[BlockId, dict[AgvId, Visit]]) -> list[BlockConflict]:
+        """Blocks whose holders' visits conflict (too many, or meeting head-on), by block."""
+        conflicts = []
+        for b in sorted(holders):
+            why = visit_conflict(self.blocks[b], holders[b])
+            if why is not None:
+                conflicts.append(BlockConflict(b, self.blocks[b].name, tuple(holders[b]), why))
+        return conflicts
 
     def _view(self, index: int, a: AgvSnapshot) -> _View:
         path = tuple(int(c) for c in a.path_ahead)

@@ -205,17 +205,7 @@ def _joint_astar(successors, dist: RegionDistances, ball, starts, goals, moving:
         _, _, key = heapq.heappop(heap)
         pos, j, old = key
         if j == 0 and pos == goal:
-            steps = []
-            while key is not None:
-                if key[1] == 0:
-                    steps.append(key[0])
-                key = parent[key]
-            steps.reverse()
-            out = [[s] * len(steps) for s in starts]
-            for t, joint in enumerate(steps):
-                for slot, i in enumerate(moving):
-                    out[i][t] = joint[slot]
-            return out
+            return _joint_paths(parent, key, starts, moving)
         g = g_of[key]
         u = pos[j]
         for v in (u, *(int(x) for x in successors(u))):
@@ -238,6 +228,23 @@ def _joint_astar(successors, dist: RegionDistances, ball, starts, goals, moving:
                 hh = sum(h[c] for h, c in zip(H, new_pos))
                 heapq.heappush(heap, (ng + weight * hh, tick, new_key))
     return None
+
+
+def _joint_paths(parent: dict, key, starts, moving: list[int]) -> list[list[int]]:
+    """Every AGV's timed path from the joint search's ``parent`` links, back from ``key``:
+    the joint positions between whole steps (all of ``moving`` moved once), the others
+    standing at their starts."""
+    steps = []
+    while key is not None:
+        if key[1] == 0:
+            steps.append(key[0])
+        key = parent[key]
+    steps.reverse()
+    out = [[s] * len(steps) for s in starts]
+    for t, joint in enumerate(steps):
+        for slot, i in enumerate(moving):
+            out[i][t] = joint[slot]
+    return out
 
 
 def joint_plan(successors, ball, inside: np.ndarray, starts: list[int], goals: list[int],
@@ -270,6 +277,35 @@ def joint_plan(successors, ball, inside: np.ndarray, starts: list[int], goals: l
     first_order = head + [i for i in range(n) if i not in head]
     dist = dist if dist is not None else RegionDistances(successors, inside)
     info = {} if info is None else info
+    found = _prioritized(successors, ball, dist, starts, goals, t_max, tries, first_order,
+                         rng, t0, budget_s)
+    if found is not None:
+        paths, used = found
+        info.update(method="prioritized", tries=used)
+        return paths
+    if joint_expansions > 0:
+        joint = _joint_fallback(successors, ball, dist, starts, goals, joint_expansions,
+                                t0 + budget_s)
+        if joint is not None:
+            paths, size = joint
+            info.update(method="joint", tries=tries, moving=size)
+            return paths
+    info.update(method=None, tries=tries)
+    return None
+
+
+def _prioritized(successors, ball, dist: RegionDistances, starts: list[int], goals: list[int],
+                 t_max: int, tries: int, first_order: list[int], rng: np.random.Generator,
+                 t0: float, budget_s: float) -> tuple[list[list[int]], int] | None:
+    """Prioritized planning in up to ``tries`` orders (:func:`joint_plan`): ``first_order``
+    without delays first, then random delays, every second try also a random order (drawn
+    from ``rng`` in that order: permutation, then delays); no new try after ``budget_s``
+    seconds from ``t0``.
+
+    Returns:
+        (the padded paths, the number of tries used), or None if no order worked.
+    """
+    n = len(starts)
     for attempt in range(max(1, tries)):
         if attempt and time.perf_counter() - t0 > budget_s:
             break
@@ -278,37 +314,64 @@ def joint_plan(successors, ball, inside: np.ndarray, starts: list[int], goals: l
             if attempt % 2 == 0:
                 order = [int(i) for i in rng.permutation(n)]
             delays = [int(d) for d in rng.choice((0, 0, 2, 4, 8, 16), size=n)]
-        res = _Reservations(ball)
-        paths: list[list[int] | None] = [None] * n
-        for i in order:
-            p = _space_time_astar(successors, dist, starts[i], goals[i], res, t_max, delays[i])
-            if p is None:
-                break
-            paths[i] = p
-            res.add(p)
-        else:
-            info.update(method="prioritized", tries=attempt + 1)
-            return _padded(paths)
-    if joint_expansions > 0:
-        # The AGVs that have to move: those whose start is not their goal, and those standing
-        # on one of their shortest ways; if that is not enough, everyone.
-        moving = {i for i in range(n) if starts[i] != goals[i]}
-        for i in list(moving):
-            h, c = dist(goals[i]), starts[i]
-            while c in h and h[c] > 0:
-                c = min(int(v) for v in successors(c) if int(v) in h and h[int(v)] < h[c])
-                moving.update(m for m in range(n) if starts[m] == c)
-        tried = []
-        for group in (sorted(moving), list(range(n))):
-            if group in tried or not group:
-                continue
-            tried.append(group)
-            paths = _joint_astar(successors, dist, ball, starts, goals, group,
-                                 joint_expansions, t0 + budget_s)
-            if paths is not None:
-                info.update(method="joint", tries=tries, moving=len(group))
-                return paths
-    info.update(method=None, tries=tries)
+        paths = _plan_in_order(successors, ball, dist, starts, goals, t_max, order, delays)
+        if paths is not None:
+            return _padded(paths), attempt + 1
+    return None
+
+
+def _plan_in_order(successors, ball, dist: RegionDistances, starts: list[int],
+                   goals: list[int], t_max: int, order: list[int],
+                   delays: list[int]) -> list[list[int]] | None:
+    """One try of prioritized planning: space-time A* for each AGV in ``order``, each
+    waiting ``delays[i]`` steps first and avoiding the ones planned before it. None as soon
+    as one AGV finds no path; else the (unpadded) paths, by AGV index."""
+    res = _Reservations(ball)
+    paths: list[list[int]] = [[] for _ in starts]
+    for i in order:
+        p = _space_time_astar(successors, dist, starts[i], goals[i], res, t_max, delays[i])
+        if p is None:
+            return None
+        paths[i] = p
+        res.add(p)
+    return paths
+
+
+def _must_move(successors, dist: RegionDistances, starts: list[int],
+               goals: list[int]) -> set[int]:
+    """The AGVs that have to move: those whose start is not their goal, and those standing
+    on the shortest way of one of these (the way taking the lowest next cell at each step)."""
+    n = len(starts)
+    moving = {i for i in range(n) if starts[i] != goals[i]}
+    for i in list(moving):
+        h, c = dist(goals[i]), starts[i]
+        while c in h and h[c] > 0:
+            c = min(int(v) for v in successors(c) if int(v) in h and h[int(v)] < h[c])
+            moving.update(m for m in range(n) if starts[m] == c)
+    return moving
+
+
+def _joint_fallback(successors, ball, dist: RegionDistances, starts: list[int],
+                    goals: list[int], joint_expansions: int,
+                    deadline: float) -> tuple[list[list[int]], int] | None:
+    """Joint A* over the AGVs that have to move (:func:`_must_move`), and if that fails over
+    all of them; each search at most ``joint_expansions`` expansions, none past
+    ``deadline`` (``time.perf_counter()``).
+
+    Returns:
+        (the paths, how many AGVs moved in the search), or None.
+    """
+    n = len(starts)
+    moving = _must_move(successors, dist, starts, goals)
+    tried = []
+    for group in (sorted(moving), list(range(n))):
+        if group in tried or not group:
+            continue
+        tried.append(group)
+        paths = _joint_astar(successors, dist, ball, starts, goals, group,
+                             joint_expansions, deadline)
+        if paths is not None:
+            return paths, len(group)
     return None
 
 

@@ -283,6 +283,29 @@ def planner_config_from_params(values: Mapping[str, Any],
             name is checked for being known here; availability is :func:`solver_refusal`.
     """
     p = read_params(PLANNER_PARAMS, values)
+    _check_solver_names(p)
+    planning = _planning_config(p, plant_params)
+    validity = _check_timing(p, planning)
+    ids = _check_agv_addressing(p, fleet_ids)
+    options = tuple(sorted(parse_backend_options(p["backend_options"]).items()))
+    detours = detour_policy_from_params(p)
+    return PlannerNodeConfig(
+        plant_file=p["plant_file"], solver=p["solver"], backup_solver=p["backup_solver"],
+        planning=planning, time_limit_s=p["time_limit_s"], deadline_s=p["deadline_s"],
+        seed=p["seed"], stale_after_s=p["stale_after_s"],
+        off_plant_tolerance_m=p["off_plant_tolerance_m"], command_validity_s=validity,
+        late_tolerance_s=p["late_tolerance_s"],
+        state_sync_timeout_s=p["state_sync_timeout_s"], agv_ids=ids,
+        require_all_agvs=p["require_all_agvs"],
+        agv_topic_prefix=p["agv_topic_prefix"].rstrip("/"), frame_id=p["frame_id"],
+        zone_radius_m=p["zone_radius_m"], backend_options=options,
+        split_workers=p["split_workers"], detours=detours,
+    )
+
+
+def _check_solver_names(p: Mapping[str, Any]) -> None:
+    """Refuse an unknown ``solver``, an unknown ``backup_solver`` and a ``conventional``
+    backup (known-ness only; availability is :func:`solver_refusal`)."""
     from .factory import controller_names
 
     known = controller_names()
@@ -295,14 +318,27 @@ def planner_config_from_params(values: Mapping[str, Any],
     if p["backup_solver"] == "conventional":
         raise ValueError("parameter 'backup_solver' cannot be 'conventional' (it is not a "
                          "solver backend); use e.g. 'greedy'")
+
+
+def _planning_config(p: Mapping[str, Any], plant_params: PlantParams) -> PlanningConfig:
+    """The :class:`PlanningConfig` of the parameters (a zero ``safety_distance_m`` takes the
+    plant file's); its own refusals are re-raised prefixed with "planner parameters"."""
     safety = p["safety_distance_m"] or plant_params.safety_distance_m
     try:
-        planning = PlanningConfig(dt_s=p["dt_s"], speed_mps=plant_params.speed_mps,
-                                  horizon_s=p["horizon_s"], period_s=p["period_s"],
-                                  safety_distance_m=safety, priority_rule=p["priority_rule"],
-                                  merge_zones=p["merge_zones"])
+        return PlanningConfig(dt_s=p["dt_s"], speed_mps=plant_params.speed_mps,
+                              horizon_s=p["horizon_s"], period_s=p["period_s"],
+                              safety_distance_m=safety, priority_rule=p["priority_rule"],
+                              merge_zones=p["merge_zones"])
     except ValueError as exc:
         raise ValueError(f"planner parameters: {exc}") from None
+
+
+def _check_timing(p: Mapping[str, Any], planning: PlanningConfig) -> float:
+    """Check time_limit_s <= deadline_s <= period_s <= command validity <= horizon_s.
+
+    Returns:
+        The command validity (s), resolved: 0 in the parameter means the horizon.
+    """
     if p["time_limit_s"] > p["deadline_s"]:
         raise ValueError(
             f"parameter 'time_limit_s' = {p['time_limit_s']} exceeds 'deadline_s' = "
@@ -321,6 +357,12 @@ def planner_config_from_params(values: Mapping[str, Any],
             f"[{planning.period_s}, {planning.horizon_s}]: a command must last until the next "
             "one and not beyond what was planned"
         )
+    return validity
+
+
+def _check_agv_addressing(p: Mapping[str, Any], fleet_ids: Sequence[str]) -> tuple[str, ...]:
+    """The checked AGV ids (``agv_ids``, else the plant file's fleet; at least one); also
+    refuses an ``agv_topic_prefix`` that does not start with '/'."""
     ids = p["agv_ids"] or tuple(fleet_ids)
     ids = check_agv_ids(ids, "parameter 'agv_ids'")
     if not ids:
@@ -328,20 +370,7 @@ def planner_config_from_params(values: Mapping[str, Any],
     if not p["agv_topic_prefix"].startswith("/"):
         raise ValueError(f"parameter 'agv_topic_prefix' = {p['agv_topic_prefix']!r} must "
                          "start with '/'")
-    options = tuple(sorted(parse_backend_options(p["backend_options"]).items()))
-    detours = detour_policy_from_params(p)
-    return PlannerNodeConfig(
-        plant_file=p["plant_file"], solver=p["solver"], backup_solver=p["backup_solver"],
-        planning=planning, time_limit_s=p["time_limit_s"], deadline_s=p["deadline_s"],
-        seed=p["seed"], stale_after_s=p["stale_after_s"],
-        off_plant_tolerance_m=p["off_plant_tolerance_m"], command_validity_s=validity,
-        late_tolerance_s=p["late_tolerance_s"],
-        state_sync_timeout_s=p["state_sync_timeout_s"], agv_ids=ids,
-        require_all_agvs=p["require_all_agvs"],
-        agv_topic_prefix=p["agv_topic_prefix"].rstrip("/"), frame_id=p["frame_id"],
-        zone_radius_m=p["zone_radius_m"], backend_options=options,
-        split_workers=p["split_workers"], detours=detours,
-    )
+    return ids
 
 
 # ---------------------------------------------------------------------------------------------

@@ -386,47 +386,72 @@ def find_blocks(cells: CellGraph, separation: int | None = None) -> list[Block]:
         raise ValueError(f"separation must be a whole number of cells >= 1, got {separation!r}")
     sep = int(separation)
     topo = _Topology(plant)
-    raw = []
-    for chain in topo.chains():
-        nodes = list(chain.nodes)
-        a, b = nodes[0], nodes[-1]
-        if chain.ring:
-            kind, ring = "aisle", True
-        elif topo.dead_end(a) and topo.dead_end(b):
-            kind, ring = "spur", False  # a closed corridor
-            if str(a) > str(b):
-                nodes.reverse()
-        elif topo.dead_end(a) or topo.dead_end(b):
-            kind, ring = "spur", False
-            if topo.dead_end(a):
-                nodes.reverse()  # mouth first
-        else:
-            kind, ring = "aisle", False
-            if str(a) > str(b):
-                nodes.reverse()
-        seq: list[CellId] = [cells.node_cell[nodes[0]]]
-        for x, y in zip(nodes, nodes[1:]):
-            seq.extend(cells.lane_cells[(x, y)][1:])
-        a, b = nodes[0], nodes[-1]
-        if ring:
-            body, inner, entries, enodes = seq[:-1], nodes[:-1], (None, None), (None, None)
-            name = f"ring {a}"
-        elif kind == "spur" and topo.dead_end(a):
-            body, inner, entries, enodes = seq, nodes, (None, None), (None, None)
-            name = f"closed spur {a}..{b}"
-        elif kind == "spur":
-            body, inner = seq[1:], nodes[1:]
-            entries, enodes = (cells.node_cell[a], None), (a, None)
-            name = f"spur {a}..{b}"
-        else:
-            body, inner = seq[1:-1], nodes[1:-1]
-            entries, enodes = (cells.node_cell[a], cells.node_cell[b]), (a, b)
-            name = f"aisle {a}..{b}"
-        if not body:  # a two-way lane of one cell between two branch nodes
-            continue
-        cap = len(body) // sep if ring else (len(body) - 1) // sep + 1
-        raw.append((name, kind, tuple(body), entries, enodes, tuple(inner),
-                    tuple(zip(nodes, nodes[1:])), cap, ring))
+    raw = [r for chain in topo.chains()
+           if (r := _chain_block(cells, topo, chain, sep)) is not None]
+    return _numbered_blocks(raw, sep)
+
+
+#: A block before numbering: (name, kind, cells, entries, entry_nodes, nodes, lanes,
+#: capacity, ring), the fields of :class:`Block` less the id and the separation.
+_RawBlock = tuple[str, BlockKind, tuple[CellId, ...], tuple[CellId | None, CellId | None],
+                  tuple[NodeId | None, NodeId | None], tuple[NodeId, ...],
+                  tuple[tuple[NodeId, NodeId], ...], int, bool]
+
+
+def _orient_chain(topo: _Topology, chain: _Chain) -> tuple[list[NodeId], BlockKind]:
+    """The chain's nodes in block order, and its kind: a ring as walked; a spur mouth first;
+    a closed corridor and an aisle from the end whose name sorts first."""
+    nodes = list(chain.nodes)
+    a, b = nodes[0], nodes[-1]
+    if chain.ring:
+        return nodes, "aisle"
+    if topo.dead_end(a) and topo.dead_end(b):  # a closed corridor
+        if str(a) > str(b):
+            nodes.reverse()
+    elif topo.dead_end(a) or topo.dead_end(b):
+        if topo.dead_end(a):
+            nodes.reverse()  # mouth first
+    else:
+        if str(a) > str(b):
+            nodes.reverse()
+        return nodes, "aisle"
+    return nodes, "spur"
+
+
+def _chain_block(cells: CellGraph, topo: _Topology, chain: _Chain,
+                 sep: int) -> _RawBlock | None:
+    """The block of one two-way chain, or None where it has no cell inside (a two-way lane
+    of one cell between two branch nodes)."""
+    nodes, kind = _orient_chain(topo, chain)
+    ring = chain.ring
+    seq: list[CellId] = [cells.node_cell[nodes[0]]]
+    for x, y in zip(nodes, nodes[1:]):
+        seq.extend(cells.lane_cells[(x, y)][1:])
+    a, b = nodes[0], nodes[-1]
+    if ring:
+        body, inner, entries, enodes = seq[:-1], nodes[:-1], (None, None), (None, None)
+        name = f"ring {a}"
+    elif kind == "spur" and topo.dead_end(a):
+        body, inner, entries, enodes = seq, nodes, (None, None), (None, None)
+        name = f"closed spur {a}..{b}"
+    elif kind == "spur":
+        body, inner = seq[1:], nodes[1:]
+        entries, enodes = (cells.node_cell[a], None), (a, None)
+        name = f"spur {a}..{b}"
+    else:
+        body, inner = seq[1:-1], nodes[1:-1]
+        entries, enodes = (cells.node_cell[a], cells.node_cell[b]), (a, b)
+        name = f"aisle {a}..{b}"
+    if not body:
+        return None
+    cap = len(body) // sep if ring else (len(body) - 1) // sep + 1
+    return (name, kind, tuple(body), entries, enodes, tuple(inner),
+            tuple(zip(nodes, nodes[1:])), cap, ring)
+
+
+def _numbered_blocks(raw: list[_RawBlock], sep: int) -> list[Block]:
+    """The blocks sorted by (name, cells) and numbered; parallel chains between the same two
+    nodes get ``#2``, ``#3``, ... after their name."""
     raw.sort(key=lambda r: (r[0], r[2]))
     names: dict[str, int] = {}
     blocks = []
@@ -504,15 +529,7 @@ def check_blocks(plant: Plant, cells: CellGraph, config: PlanningConfig) -> list
     blocks = find_blocks(cells, sep)
     bmap = BlockMap(blocks, cells.num_cells)
     out: list[Finding] = []
-    # Per block: route -> directions it drives there; AGVs of the fleet per route.
-    uses: dict[BlockId, dict[str, set[str]]] = {}
-    for rid, route in plant.routes.items():
-        path = _loop_path(cells, bmap, route.nodes, route.loop)
-        by_block: dict[BlockId, list[Visit]] = {}
-        for v in bmap.visits(path):
-            by_block.setdefault(v.block_id, []).append(v)
-        for bid, vs in by_block.items():
-            uses.setdefault(bid, {})[rid] = {v.direction for v in vs}
+    uses = _route_directions(plant, cells, bmap)
     fleet_of: dict[str, list[str]] = {}
     for fe in plant.fleet:
         fleet_of.setdefault(fe.route, []).append(fe.agv_id)
@@ -523,75 +540,117 @@ def check_blocks(plant: Plant, cells: CellGraph, config: PlanningConfig) -> list
     for b in blocks:
         routes = uses.get(b.block_id, {})
         agvs = [a for r in sorted(routes) for a in fleet_of.get(r, [])]
-        if routes and b.capacity < 1:
-            out.append(Finding(
-                "error", (*b.place(), *sorted(routes)),
-                f"routes {', '.join(sorted(routes))} pass through {b.name}, which cannot hold "
-                f"one AGV ({b.length_cells} cells, separation {sep} cells)",
-                "make the two-way lanes one-way or longer",
-            ))
-        if b.closed and not b.ring and len(agvs) > 1:
-            out.append(Finding(
-                "error", (*b.place(), *agvs),
-                f"{len(agvs)} AGVs ({', '.join(agvs)}) drive {b.name}, a two-way corridor "
-                "with dead ends at both ends and no way past each other",
-                "leave one AGV there, or connect the corridor to the rest of the plant",
-            ))
+        out.extend(_check_unpassable(b, routes, agvs, sep))
         if b.kind == "aisle":
-            fwd = sorted(r for r, d in routes.items() if "forward" in d)
-            bwd = sorted(r for r, d in routes.items() if "backward" in d)
-            turn = sorted(r for r, d in routes.items() if "turn" in d)
-            if b.ring and fwd and bwd and any(fleet_of.get(r) for r in fwd) \
-                    and any(fleet_of.get(r) for r in bwd):
-                out.append(Finding(
-                    "error", (*b.place(), *sorted({*fwd, *bwd})),
-                    f"routes {', '.join(fwd)} and {', '.join(bwd)} drive {b.name}, a two-way "
-                    "ring without branches, in opposite directions: their AGVs can never "
-                    "pass each other",
-                    "make the ring one-way, or add a branch where AGVs can pass",
-                ))
-            elif fwd and bwd:
-                out.append(Finding(
-                    "warning", (*b.place(), *sorted({*fwd, *bwd})),
-                    f"routes {', '.join(fwd)} ({b.heading('forward')}) and {', '.join(bwd)} "
-                    f"({b.heading('backward')}) drive {b.name} ({b.length_cells} cells, one "
-                    "lane) in opposite directions: AGVs meet head-on there unless the block "
-                    f"rule lets one direction in at a time (up to {b.capacity} AGVs)",
-                    "give each direction its own lane (a one-way pair) or route one loop round "
-                    "the aisle; else expect waiting at its ends (the planner's block rule "
-                    "lets one direction in at a time)",
-                ))
-            if turn:
-                out.append(Finding(
-                    "warning", (*b.place(), *turn),
-                    f"routes {', '.join(turn)} turn back inside {b.name}: an AGV doing so "
-                    "needs the aisle to itself",
-                    "turn at a branch node or at the end of a spur instead",
-                ))
-            docks = [(s, n) for n in b.nodes for s in station_at.get(n, [])]
-            for s, n in docks:
-                out.append(Finding(
-                    "warning", (*b.place(), f"station {s}", n),
-                    f"station {s} at {n} is inside {b.name}: an AGV stopped there blocks the "
-                    "aisle in both directions",
-                    "put the station on a spur or a one-way lane",
-                ))
+            out.extend(_check_aisle_directions(b, routes, fleet_of))
+            out.extend(_check_aisle_stations(b, station_at))
         elif b.kind == "spur" and not b.closed and (len(agvs) > 1 or len(routes) > 1):
-            docks = [s for n in b.nodes for s in station_at.get(n, [])]
-            where = f" (station {', '.join(docks)})" if docks else ""
-            out.append(Finding(
-                "warning", (*b.place(), *sorted(routes)),
-                f"routes {', '.join(sorted(routes))} ({_count(len(agvs), 'AGV')} of the "
-                f"fleet) visit {b.name}"
-                f"{where}, a dead end entered and left by one lane: one AGV at a time, the "
-                f"others wait before {b.end_name(0)}; an AGV following another in would "
-                "stand between it and the way out",
-                "make the station a drive-through (a one-way loop past it); else expect "
-                "waiting at its mouth (the planner's block rule lets one AGV in at a time)",
-            ))
+            out.append(_shared_spur(b, routes, agvs, station_at))
     out.extend(_check_starts(plant, cells, bmap))
     out.extend(_check_connectors(plant, cells))
     return sorted(out, key=lambda f: (f.level != "error", f.place))
+
+
+def _route_directions(plant: Plant, cells: CellGraph,
+                      bmap: BlockMap) -> dict[BlockId, dict[str, set[Direction]]]:
+    """Per block: route id -> the directions the route drives there (blocks it visits)."""
+    uses: dict[BlockId, dict[str, set[Direction]]] = {}
+    for rid, route in plant.routes.items():
+        path = _loop_path(cells, bmap, route.nodes, route.loop)
+        by_block: dict[BlockId, list[Visit]] = {}
+        for v in bmap.visits(path):
+            by_block.setdefault(v.block_id, []).append(v)
+        for bid, vs in by_block.items():
+            uses.setdefault(bid, {})[rid] = {v.direction for v in vs}
+    return uses
+
+
+def _check_unpassable(b: Block, routes: Mapping[str, set[Direction]], agvs: Sequence[str],
+                      sep: int) -> list[Finding]:
+    """Errors: routes through a block that cannot hold one AGV; several AGVs on a closed
+    corridor."""
+    out = []
+    if routes and b.capacity < 1:
+        out.append(Finding(
+            "error", (*b.place(), *sorted(routes)),
+            f"routes {', '.join(sorted(routes))} pass through {b.name}, which cannot hold "
+            f"one AGV ({b.length_cells} cells, separation {sep} cells)",
+            "make the two-way lanes one-way or longer",
+        ))
+    if b.closed and not b.ring and len(agvs) > 1:
+        out.append(Finding(
+            "error", (*b.place(), *agvs),
+            f"{len(agvs)} AGVs ({', '.join(agvs)}) drive {b.name}, a two-way corridor "
+            "with dead ends at both ends and no way past each other",
+            "leave one AGV there, or connect the corridor to the rest of the plant",
+        ))
+    return out
+
+
+def _check_aisle_directions(b: Block, routes: Mapping[str, set[Direction]],
+                            fleet_of: Mapping[str, list[str]]) -> list[Finding]:
+    """An aisle driven both ways (an error on a ring with AGVs both ways, else a warning),
+    and routes turning back inside it (a warning)."""
+    out = []
+    fwd = sorted(r for r, d in routes.items() if "forward" in d)
+    bwd = sorted(r for r, d in routes.items() if "backward" in d)
+    turn = sorted(r for r, d in routes.items() if "turn" in d)
+    if b.ring and fwd and bwd and any(fleet_of.get(r) for r in fwd) \
+            and any(fleet_of.get(r) for r in bwd):
+        out.append(Finding(
+            "error", (*b.place(), *sorted({*fwd, *bwd})),
+            f"routes {', '.join(fwd)} and {', '.join(bwd)} drive {b.name}, a two-way "
+            "ring without branches, in opposite directions: their AGVs can never "
+            "pass each other",
+            "make the ring one-way, or add a branch where AGVs can pass",
+        ))
+    elif fwd and bwd:
+        out.append(Finding(
+            "warning", (*b.place(), *sorted({*fwd, *bwd})),
+            f"routes {', '.join(fwd)} ({b.heading('forward')}) and {', '.join(bwd)} "
+            f"({b.heading('backward')}) drive {b.name} ({b.length_cells} cells, one "
+            "lane) in opposite directions: AGVs meet head-on there unless the block "
+            f"rule lets one direction in at a time (up to {b.capacity} AGVs)",
+            "give each direction its own lane (a one-way pair) or route one loop round "
+            "the aisle; else expect waiting at its ends (the planner's block rule "
+            "lets one direction in at a time)",
+        ))
+    if turn:
+        out.append(Finding(
+            "warning", (*b.place(), *turn),
+            f"routes {', '.join(turn)} turn back inside {b.name}: an AGV doing so "
+            "needs the aisle to itself",
+            "turn at a branch node or at the end of a spur instead",
+        ))
+    return out
+
+
+def _check_aisle_stations(b: Block, station_at: Mapping[NodeId, list[str]]) -> list[Finding]:
+    """Warnings: stations at nodes inside an aisle."""
+    docks = [(s, n) for n in b.nodes for s in station_at.get(n, [])]
+    return [Finding(
+        "warning", (*b.place(), f"station {s}", n),
+        f"station {s} at {n} is inside {b.name}: an AGV stopped there blocks the "
+        "aisle in both directions",
+        "put the station on a spur or a one-way lane",
+    ) for s, n in docks]
+
+
+def _shared_spur(b: Block, routes: Mapping[str, set[Direction]], agvs: Sequence[str],
+                 station_at: Mapping[NodeId, list[str]]) -> Finding:
+    """The warning for a spur (not closed) that several routes or AGVs visit."""
+    docks = [s for n in b.nodes for s in station_at.get(n, [])]
+    where = f" (station {', '.join(docks)})" if docks else ""
+    return Finding(
+        "warning", (*b.place(), *sorted(routes)),
+        f"routes {', '.join(sorted(routes))} ({_count(len(agvs), 'AGV')} of the "
+        f"fleet) visit {b.name}"
+        f"{where}, a dead end entered and left by one lane: one AGV at a time, the "
+        f"others wait before {b.end_name(0)}; an AGV following another in would "
+        "stand between it and the way out",
+        "make the station a drive-through (a one-way loop past it); else expect "
+        "waiting at its mouth (the planner's block rule lets one AGV in at a time)",
+    )
 
 
 def _check_starts(plant: Plant, cells: CellGraph, bmap: BlockMap) -> list[Finding]:

@@ -22,6 +22,7 @@ import yaml
 from ..bags.io import STORAGES, BagError
 from ..bags.replay import (
     CycleResult,
+    Epoch,
     ReplayResult,
     check_commands,
     compare_commands,
@@ -57,18 +58,8 @@ def record_demo(bag: str | Path, *, plant: str = "paper", solver: str = "sa",
         BagError: ``storage`` unknown, or ``bag`` exists already.
         ValueError: ``kill_agv`` is not in the plant's fleet.
     """
-    if storage not in STORAGES:
-        raise BagError(f"storage must be one of {STORAGES}, got {storage!r}")
-    bag = Path(bag).resolve()
-    if bag.exists():
-        raise BagError(f"{bag}: exists already; choose a new bag path")
-    plant_path = resolve_plant_file(plant)
-    pl = load_plant(plant_path)
-    agv_ids = [f.agv_id for f in pl.fleet]
-    if kill_agv_at_s is not None:
-        kill_agv = kill_agv or agv_ids[-1]
-        if kill_agv not in agv_ids:
-            raise ValueError(f"kill_agv {kill_agv!r} is not in the fleet {agv_ids}")
+    bag, plant_path, pl, agv_ids, kill_agv = _record_inputs(bag, plant, storage, kill_agv,
+                                                            kill_agv_at_s)
     env, logs = demo.prepare_run(domain_id, log_dir, "agv_fleet_record_")
     fleet = demo.Fleet(log_dir=logs)
     sim = demo.ros_params(use_sim_time=True, plant_file=str(plant_path))
@@ -89,31 +80,9 @@ def record_demo(bag: str | Path, *, plant: str = "paper", solver: str = "sa",
                         "the monitor to see every AGV")
         n_sim = len(agv_ids) + 4  # + planner, dispatcher, monitor, recorder
         demo.start_clock(fleet, env, plant=str(plant_path), n_sim_nodes=n_sim, step_s=step_s)
-        todo = []
-        if kill_agv_at_s is not None:
-            todo.append((kill_agv_at_s, "kill_agv"))
-        if restart_planner_at_s is not None:
-            todo.append((restart_planner_at_s, "restart_planner"))
-        todo.sort()
-
-        def on_event(ev):
-            if not todo or ev.get("event") != "status" or "t" not in ev:
-                return
-            if ev["t"] >= todo[0][0]:
-                _, what = todo.pop(0)
-                if what == "kill_agv":
-                    fleet.get(f"mock_agv_{kill_agv}").popen.kill()
-                    fleet.procs = [p for p in fleet.procs if p.name != f"mock_agv_{kill_agv}"]
-                else:
-                    p = fleet.get("planner")
-                    p.popen.kill()
-                    p.popen.wait(timeout=10)
-                    fleet.procs.remove(p)
-                    fleet.start("planner", ros_env.node_command(
-                        "planner_node", *demo.params_file_args("planner"), *sim,
-                        *demo.ros_params(solver=solver, seed=seed)), env)
-                events.append({"what": what, "plant_t": ev["t"]})
-
+        on_event = _fault_injector(fleet, env, sim, solver=solver, seed=seed,
+                                   kill_agv=kill_agv, kill_agv_at_s=kill_agv_at_s,
+                                   restart_planner_at_s=restart_planner_at_s, events=events)
         report = demo.wait_event(lines, fleet, lambda e: (e.get("event") == "report"
                                  and e.get("final")) or (e.get("event") == "status"
                                  and e.get("t", 0) >= duration_s + 3.0), timeout_s,
@@ -127,6 +96,64 @@ def record_demo(bag: str | Path, *, plant: str = "paper", solver: str = "sa",
             "duration_s": duration_s, "wall_s": time.monotonic() - t_wall, "events": events,
             "collisions": report.get("collisions"), "cycles": report.get("cycles"),
             "log_dir": str(logs)}
+
+
+def _record_inputs(bag: str | Path, plant: str, storage: str, kill_agv: str | None,
+                   kill_agv_at_s: float | None):
+    """Check :func:`record_demo`'s arguments: (the bag's absolute path, the plant file, the
+    plant, its fleet's AGV ids, the AGV to kill: ``kill_agv``, default the fleet's last).
+
+    Raises:
+        BagError: ``storage`` unknown, or ``bag`` exists already.
+        ValueError: ``kill_agv`` is not in the plant's fleet.
+    """
+    if storage not in STORAGES:
+        raise BagError(f"storage must be one of {STORAGES}, got {storage!r}")
+    bag = Path(bag).resolve()
+    if bag.exists():
+        raise BagError(f"{bag}: exists already; choose a new bag path")
+    plant_path = resolve_plant_file(plant)
+    pl = load_plant(plant_path)
+    agv_ids = [f.agv_id for f in pl.fleet]
+    if kill_agv_at_s is not None:
+        kill_agv = kill_agv or agv_ids[-1]
+        if kill_agv not in agv_ids:
+            raise ValueError(f"kill_agv {kill_agv!r} is not in the fleet {agv_ids}")
+    return bag, plant_path, pl, agv_ids, kill_agv
+
+
+def _fault_injector(fleet: demo.Fleet, env: dict, sim: list[str], *, solver: str, seed: int,
+                    kill_agv: str | None, kill_agv_at_s: float | None,
+                    restart_planner_at_s: float | None, events: list[dict]):
+    """The monitor-event callback of :func:`record_demo` that injects its faults once the
+    plant time reaches them: kills mock AGV ``kill_agv``'s process (it goes silent), or kills
+    the planner and starts a new one; each fault done is appended to ``events``."""
+    todo = []
+    if kill_agv_at_s is not None:
+        todo.append((kill_agv_at_s, "kill_agv"))
+    if restart_planner_at_s is not None:
+        todo.append((restart_planner_at_s, "restart_planner"))
+    todo.sort()
+
+    def on_event(ev):
+        if not todo or ev.get("event") != "status" or "t" not in ev:
+            return
+        if ev["t"] >= todo[0][0]:
+            _, what = todo.pop(0)
+            if what == "kill_agv":
+                fleet.get(f"mock_agv_{kill_agv}").popen.kill()
+                fleet.procs = [p for p in fleet.procs if p.name != f"mock_agv_{kill_agv}"]
+            else:
+                p = fleet.get("planner")
+                p.popen.kill()
+                p.popen.wait(timeout=10)
+                fleet.procs.remove(p)
+                fleet.start("planner", ros_env.node_command(
+                    "planner_node", *demo.params_file_args("planner"), *sim,
+                    *demo.ros_params(solver=solver, seed=seed)), env)
+            events.append({"what": what, "plant_t": ev["t"]})
+
+    return on_event
 
 
 def replay_live(bag: str | Path, plant: str | None = None, *, domain_id: int | None = None,
@@ -163,53 +190,77 @@ def replay_live(bag: str | Path, plant: str | None = None, *, domain_id: int | N
                     bag_path=str(Path(bag).resolve()), plant_file=str(data.plant_path),
                     epoch=ep.index)), env, pipe=True)
             lines = demo.JsonLines(drv.popen.stdout)
-            while True:
-                left = deadline - time.monotonic()
-                try:
-                    ev = lines.get(timeout_s=max(0.1, left))
-                except Exception:  # noqa: BLE001 - queue.Empty: out of time
-                    raise RuntimeError(f"live replay of {bag} took longer than {timeout_s} s"
-                                       f" (logs in {logs})") from None
-                if ev is None:
-                    dead = [f"{p.name} (exit {p.popen.poll()}): {demo.log_tail(p.log, 5)}"
-                            for p in fleet.dead()]
-                    raise RuntimeError(f"the replay driver ended without finishing epoch "
-                                       f"{ep.index}; {dead or 'no process died'} (logs in "
-                                       f"{logs})")
-                if ev.get("event") == "error":
-                    raise RuntimeError(f"live replay of {bag}, epoch {ep.index}: "
-                                       f"{ev['error']} (logs in {logs})")
-                if ev.get("event") == "done":
-                    break
-                if ev.get("event") != "cycle":
+            for ev in _cycle_events(lines, fleet, deadline, bag, ep.index, timeout_s, logs):
+                res = _live_cycle(ev, ep, cells, cfg)
+                if isinstance(res, str):
+                    skipped.append(f"epoch {ep.index} cycle {ev['cycle']}: {res}")
                     continue
-                cycle, t, st = ev["cycle"], ev["t"], ev["status"]
-                got = [CommandSpec(c["agv_id"], c["plan_id"], c["stamp_s"],
-                                   tuple(WaypointSpec(w[0], w[1], w[2], int(w[3]))
-                                         for w in c["waypoints"]),
-                                   c["valid_for_s"], c["hold"], c["frame_id"])
-                       for c in ev["commands"]]
-                rec = ep.cmds.get(cycle)
-                if not st["agv_count"]:
-                    skipped.append(f"epoch {ep.index} cycle {cycle}: no plan: no AGV state")
-                    continue
-                ok, summary = check_commands(got, cells, cfg.planning)
-                note, diffs = "", []
-                if st["backend"] == "previous":
-                    note = "ready late, not published by the planner"
-                elif rec:
-                    diffs = compare_commands(rec, got)
-                else:
-                    note = "no recorded commands to compare with"
-                if not ok:
-                    note = (note + "; " if note else "") + f"validator: {summary}"
-                results.append(CycleResult(
-                    ep.index, cycle, t, not diffs, ok, float(st["solve_time_s"]),
-                    st["fallback"], ep.status[cycle].fallback if cycle in ep.status else "",
-                    diffs, compared=bool(rec) and st["backend"] != "previous", note=note))
+                results.append(res)
                 if progress:
                     progress(results[-1])
         finally:
             fleet.stop()
     return ReplayResult(str(bag), pl.name, cfg.solver, cfg.seed, results,
                         time.perf_counter() - t_wall, skipped)
+
+
+def _cycle_events(lines: demo.JsonLines, fleet: demo.Fleet, deadline: float,
+                  bag: str | Path, epoch: int, timeout_s: float, logs: Path):
+    """The replay driver's ``cycle`` events of one epoch, until its ``done`` event.
+
+    Raises:
+        RuntimeError: past ``deadline`` (``time.monotonic()``), the driver ended first, or
+            it reported an error.
+    """
+    while True:
+        left = deadline - time.monotonic()
+        try:
+            ev = lines.get(timeout_s=max(0.1, left))
+        except Exception:  # noqa: BLE001 - queue.Empty: out of time
+            raise RuntimeError(f"live replay of {bag} took longer than {timeout_s} s"
+                               f" (logs in {logs})") from None
+        if ev is None:
+            dead = [f"{p.name} (exit {p.popen.poll()}): {demo.log_tail(p.log, 5)}"
+                    for p in fleet.dead()]
+            raise RuntimeError(f"the replay driver ended without finishing epoch "
+                               f"{epoch}; {dead or 'no process died'} (logs in "
+                               f"{logs})")
+        if ev.get("event") == "error":
+            raise RuntimeError(f"live replay of {bag}, epoch {epoch}: "
+                               f"{ev['error']} (logs in {logs})")
+        if ev.get("event") == "done":
+            return
+        if ev.get("event") == "cycle":
+            yield ev
+
+
+def _live_cycle(ev: dict, ep: Epoch, cells, cfg) -> CycleResult | str:
+    """One cycle event of the replay driver: the planner's received commands, compared with
+    the recorded ones (``ep.cmds``) and checked with the independent validator.
+
+    Returns:
+        The cycle's result, or why it was skipped.
+    """
+    cycle, t, st = ev["cycle"], ev["t"], ev["status"]
+    got = [CommandSpec(c["agv_id"], c["plan_id"], c["stamp_s"],
+                       tuple(WaypointSpec(w[0], w[1], w[2], int(w[3]))
+                             for w in c["waypoints"]),
+                       c["valid_for_s"], c["hold"], c["frame_id"])
+           for c in ev["commands"]]
+    rec = ep.cmds.get(cycle)
+    if not st["agv_count"]:
+        return "no plan: no AGV state"
+    ok, summary = check_commands(got, cells, cfg.planning)
+    note, diffs = "", []
+    if st["backend"] == "previous":
+        note = "ready late, not published by the planner"
+    elif rec:
+        diffs = compare_commands(rec, got)
+    else:
+        note = "no recorded commands to compare with"
+    if not ok:
+        note = (note + "; " if note else "") + f"validator: {summary}"
+    return CycleResult(
+        ep.index, cycle, t, not diffs, ok, float(st["solve_time_s"]),
+        st["fallback"], ep.status[cycle].fallback if cycle in ep.status else "",
+        diffs, compared=bool(rec) and st["backend"] != "previous", note=note)
