@@ -240,11 +240,10 @@ class FleetManager:
         if table is None:
             return snap
         with self.tracker.lock:
-            # The rule binds AGVs on fixed routes, and every AGV when the coordination rules
-            # are off; those rules re-route the others round a head-on meeting themselves
-            # (and binding them too costs throughput: README "How it works").
-            ruled = {v.agv_id for v in self.vehicles
-                     if self.coordinator is None or v.loop}
+            # The rule binds AGVs on fixed routes; those on task routes are the coordination
+            # rules' (detours, standoffs and maneuvers re-route them round a head-on meeting;
+            # binding them too cost throughput on grid warehouses: README "How it works").
+            ruled = {v.agv_id for v in self.vehicles if v.loop}
             if not ruled:
                 return snap
             seen = self._block_view(snap, table.lookahead_cells)
