@@ -274,3 +274,53 @@ def test_planner_refuses_bad_parameters_at_start(child_env):
     r = subprocess.run(cmd, env=child_env, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2, r.stdout + r.stderr
     assert "deadline_s" in r.stderr and "period_s" in r.stderr
+
+
+GRID_MAP = """type octile
+height 5
+width 8
+map
+........
+.@@.@@..
+........
+.@@.@@..
+........
+"""
+#: (start, goal) per AGV: two pairs crossing the grid head-on and one parked on its goal
+GRID_PAIRS = [("0,0", "7,4"), ("7,4", "0,0"), ("0,4", "7,0"), ("7,0", "0,4"), ("3,2", "3,2")]
+
+
+def test_one_shot_on_a_grid_map_brings_every_agv_to_its_goal(child_env, tmp_path):
+    """A MovingAI-style one-shot run through real nodes (planner, mock AGVs in two processes,
+    dispatcher with one task per AGV, monitor, lockstep clock) on a tiny grid map: every AGV
+    reaches its goal, the monitor sees no collision (also between reports) and no AGV closer
+    than one cell, and the sum of costs and makespan are the in-process benchmark's."""
+    from benchmarks.movingai import run as run_in_process
+
+    grid = tmp_path / "grid.map"
+    grid.write_text(GRID_MAP)
+    scen = tmp_path / "grid.scen"
+    scen.write_text("version 1\n" + "".join(
+        "\t".join(["0", "grid.map", "8", "5", *s.split(","), *g.split(","), "0"]) + "\n"
+        for s, g in GRID_PAIRS))
+    ids = [f"a{k:04d}" for k in range(len(GRID_PAIRS))]
+    starts = {a: s for a, (s, _) in zip(ids, GRID_PAIRS)}
+    goals = {a: g for a, (_, g) in zip(ids, GRID_PAIRS)}
+    plant = demo.write_grid_plant(grid, tmp_path / "grid_plant.yaml", list(goals.values()))
+    r = demo.run_one_shot(
+        plant=str(plant), starts=starts, goals=goals, solver="greedy", agvs_per_process=3,
+        max_time_s=100.0, timeout_s=150.0, log_dir=str(tmp_path / "logs"),
+        domain_id=None,  # a free one: not the module fleet's, nor another run's
+        planner_params={"dt_s": 1.0, "horizon_s": 3.0, "merge_zones": False,
+                        "deadline_s": 1.0, "time_limit_s": 1.0, "state_sync_timeout_s": 10.0},
+        monitor_params={"substeps": 4})
+    assert not r["timed_out"], r
+    assert r["at_goal"] == len(ids) and r["all_at_goal_s"] is not None, r["goal_since_s"]
+    assert r["collisions"] == 0 and r["safety_violations"] == 0, r["violations"]
+    assert r["min_lane_m"] >= 1.0 - 1e-6, r["worst_pair"]  # they did come one cell close
+    assert r["cpu_s"] and r["processes"] == 6
+    ref = run_in_process(str(grid), str(scen), len(ids), "greedy", True, 100.0, 3, 1, 60.0,
+                         time_limit_s=1.0)
+    assert ref["all_reached"]
+    assert (r["sum_of_costs_s"], r["makespan_s"]) == (ref["sum_of_costs"], ref["makespan"]), (
+        r["costs_s"], r["cost_origin_s"])

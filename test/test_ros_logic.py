@@ -691,6 +691,268 @@ def test_logic_closed_loop_matches_the_simulator(paper_plant, paper_cells, confi
 
 
 # ---------------------------------------------------------------------------------------------
+# One-shot runs on grids: goals, the dispatcher's one task per AGV, the monitor's arrivals,
+# the clock's command sync, the plant file written from a MovingAI map
+
+TINY_MAP = """type octile
+height 5
+width 8
+map
+........
+.@@.@@..
+........
+.@@.@@..
+........
+"""
+#: (start, goal) per AGV on TINY_MAP: two crossing pairs and one AGV parked on its goal
+TINY_PAIRS = [("0,0", "7,4"), ("7,4", "0,0"), ("0,4", "7,0"), ("7,0", "0,4"), ("3,2", "3,2")]
+
+
+def tiny_grid(tmp_path):
+    """(map path, scen path, plant YAML path) of TINY_MAP with a station at every goal."""
+    from agv_fleet_manager.ros.demo import write_grid_plant
+
+    m = tmp_path / "tiny.map"
+    m.write_text(TINY_MAP)
+    scen = tmp_path / "tiny.scen"
+    rows = ["version 1"] + ["\t".join(["0", "tiny.map", "8", "5", *s.split(","), *g.split(","),
+                                       "0"]) for s, g in TINY_PAIRS]
+    scen.write_text("\n".join(rows) + "\n")
+    plant = write_grid_plant(m, tmp_path / "tiny_plant.yaml", [g for _, g in TINY_PAIRS])
+    return m, scen, plant
+
+
+def test_goal_parameters_are_checked_with_the_value_and_the_fix():
+    assert rcfg.parse_goals(["a=1,2", " b = dock "]) == (("a", "1,2"), ("b", "dock"))
+    for bad, words in ((["a1,2"], ["'a1,2'", "AGV=GOAL"]), (["=x"], ["AGV=GOAL"]),
+                       (["a=x", "a=y"], ["duplicate", "'a'"]), (["1a=x"], ["'1a'"])):
+        with pytest.raises(ValueError) as ei:
+            rcfg.parse_goals(bad)
+        for w in words:
+            assert w in str(ei.value), (w, str(ei.value))
+    c = rcfg.dispatcher_config_from_params({"mode": "goals", "goals": ["a=1,2", "b=3,4"]})
+    assert c.agv_ids == ("a", "b") and c.goals == (("a", "1,2"), ("b", "3,4"))
+    with pytest.raises(ValueError, match="needs parameter 'goals'"):
+        rcfg.dispatcher_config_from_params({"mode": "goals"})
+    with pytest.raises(ValueError, match="only for mode 'goals'"):
+        rcfg.dispatcher_config_from_params({"goals": ["a=x"]}, ["a"])
+    with pytest.raises(ValueError, match=r"\['c'\].*no entry"):
+        rcfg.dispatcher_config_from_params({"mode": "goals", "goals": ["a=x"],
+                                            "agv_ids": ["a", "c"]})
+    m = rcfg.monitor_config_from_params({"goals": ["a=1,2"], "stop_at_goals": True})
+    assert m.agv_ids == ("a",) and m.stop_at_goals and m.substeps == 1
+    with pytest.raises(ValueError, match="no entry for AGV"):
+        rcfg.monitor_config_from_params({"goals": ["a=1,2"], "agv_ids": ["a", "b"]})
+    with pytest.raises(ValueError, match="'goals' is empty"):
+        rcfg.monitor_config_from_params({"stop_at_goals": True}, ["a"])
+    with pytest.raises(ValueError, match="out of range"):
+        rcfg.monitor_config_from_params({"substeps": 0}, ["a"])
+
+
+def test_one_shot_tasks_name_stations_and_are_sent_again_when_missing(tmp_path, paper_plant):
+    from agv_fleet_manager.core import load_plant
+    from agv_fleet_manager.ros.dispatch_logic import OneShotTasks, goal_node
+
+    _, _, plant_file = tiny_grid(tmp_path)
+    plant = load_plant(plant_file)
+    assert plant.params.speed_mps == 1.0 and plant.params.agv_length_m == 0.5
+    one = OneShotTasks(plant, {"a": "7,4", "b": "0,0"})
+    assert [(t.agv_id, t.stations, t.loop) for t in one.all()] == [
+        ("a", ("7,4",), False), ("b", ("0,0",), False)]
+    # the planner planned a with its task, b without one, c is not ours
+    assert one.missing(["a", "b", "c"], [one.tasks["a"].task_id, "", "x"]) == [one.tasks["b"]]
+    node = paper_plant.stations["dock1"]  # a goal may name a station's node too
+    assert OneShotTasks(paper_plant, {"x": node}).all()[0].stations == ("dock1",)
+    assert goal_node(paper_plant, "dock1") == node
+    with pytest.raises(ValueError, match="without a station.*add a station"):
+        OneShotTasks(plant, {"a": "1,0"})
+    with pytest.raises(ValueError, match="neither a station nor a node"):
+        OneShotTasks(plant, {"a": "99,99"})
+
+
+def test_grid_plant_file_is_the_map_with_movingai_parameters_and_goal_stations(tmp_path):
+    from agv_fleet_manager.core import load_plant
+    from agv_fleet_manager.core.plant import load_movingai_map
+
+    m, _, plant_file = tiny_grid(tmp_path)
+    a, b = load_movingai_map(m), load_plant(plant_file)
+    assert sorted(a.graph.nodes) == sorted(b.graph.nodes)
+    assert sorted(a.graph.edges) == sorted(b.graph.edges)
+    assert all(a.xy(n) == b.xy(n) for n in a.graph.nodes)
+    assert (b.params.speed_mps, b.params.safety_distance_m, b.params.agv_length_m) == (
+        1.0, 1.0, 0.5)
+    assert b.stations == {g: g for _, g in TINY_PAIRS}
+    from agv_fleet_manager.ros.demo import write_grid_plant
+
+    with pytest.raises(ValueError, match="not free cells"):
+        write_grid_plant(m, tmp_path / "x.yaml", ["1,1"])  # an obstacle
+
+
+def test_ros_params_keep_ids_with_commas_one_string():
+    from agv_fleet_manager.ros.demo import ros_params
+
+    assert ros_params(goals=["a=1,2", "it's"], n=3, on=True) == [
+        "-p", "goals:=['a=1,2','it''s']", "-p", "n:=3", "-p", "on:=true"]
+    assert yaml.safe_load(ros_params(goals=["a=1,2", "it's"])[1].split(":=", 1)[1]) == [
+        "a=1,2", "it's"]
+
+
+def test_observer_one_shot_arrivals_count_the_last_rest_at_the_goal(tmp_path):
+    from agv_fleet_manager.core import load_plant
+
+    _, _, plant_file = tiny_grid(tmp_path)
+    plant = load_plant(plant_file)
+    cells = CellGraph(plant, 1.0)
+    xy = {n: plant.xy(n) for n in plant.graph.nodes}
+    obs = FleetObserver(plant, cells, ["a", "b"], 1.0, 1.0, 0.5,
+                        goals={"a": xy["2,0"], "b": xy["7,4"]})
+    # a: 0,0 -> 1,0 -> 2,0 (goal at 2) -> 3,0 (aside) -> 2,0 (back at 4); b parked on its goal
+    path_a = ["0,0", "1,0", "2,0", "3,0", "2,0", "2,0"]
+    obs.note_cycle(0.0, complete=False)  # not every AGV planned yet: not the origin
+    for t, n in enumerate(path_a):
+        obs.note_cycle(float(t) + 1.0, complete=True)  # origin: 1.0
+        obs.add_state("a", float(t) + 1.0, *xy[n])
+        obs.add_state("b", float(t) + 1.0, *xy["7,4"])
+        if t == 2:
+            assert obs.n_at_goal() == 2 and obs.all_at_goal_s == 3.0
+    obs.finish()
+    r = obs.report()
+    assert r["goal_since_s"] == {"a": 5.0, "b": 1.0} and r["cost_origin_s"] == 1.0
+    assert r["costs_s"] == {"a": 4.0, "b": 0.0}  # b started there: 0
+    assert r["sum_of_costs_s"] == 4.0 and r["makespan_s"] == 4.0
+    obs.add_state("b", 7.0, *xy["6,4"])  # b leaves: no complete sum any more
+    assert obs.report()["sum_of_costs_s"] is None and obs.report()["at_goal"] == 1
+    assert FleetObserver(plant, cells, ["a"], 1.0, 1.0, 0.5).report().get("costs_s") is None
+
+
+@pytest.mark.parametrize("substeps, collisions", [(1, 0), (4, 1)])
+def test_observer_sees_a_swap_between_reports_only_with_substeps(tmp_path, substeps,
+                                                                 collisions):
+    from agv_fleet_manager.core import load_plant
+
+    _, _, plant_file = tiny_grid(tmp_path)
+    plant = load_plant(plant_file)
+    cells = CellGraph(plant, 1.0)
+    xy = {n: plant.xy(n) for n in plant.graph.nodes}
+    obs = FleetObserver(plant, cells, ["a", "b"], 1.0, 1.0, 0.5, substeps=substeps)
+    for t, (na, nb) in enumerate([("0,0", "2,0"), ("1,0", "2,0"), ("2,0", "1,0")]):
+        obs.add_state("a", float(t), *xy[na])
+        obs.add_state("b", float(t), *xy[nb])
+    obs.finish()
+    r = obs.report()
+    assert r["collisions"] == collisions and r["interpolated_collisions"] == collisions
+    assert r["safety_violations"] == 0  # at the reported instants they are 1 cell apart
+    if collisions:
+        assert r["violations"][0]["interpolated"] and r["min_euclid_m"] == 0.0
+
+
+def test_observer_checks_an_instant_again_only_when_a_position_changed(tmp_path):
+    from agv_fleet_manager.core import load_plant
+
+    _, _, plant_file = tiny_grid(tmp_path)
+    plant = load_plant(plant_file)
+    cells = CellGraph(plant, 1.0)
+    xy = {n: plant.xy(n) for n in plant.graph.nodes}
+    obs = FleetObserver(plant, cells, ["a", "b"], 1.0, 1.0, 0.5)
+    obs.add_state("a", 1.0, *xy["0,0"])
+    obs.add_state("b", 1.0, *xy["2,0"])
+    assert obs.groups_checked == 1
+    obs.add_state("a", 1.0, *xy["0,0"])  # reported again after its command: same place
+    assert obs.groups_checked == 1 and obs.states == 3
+    obs.add_state("a", 1.0, *xy["2,0"])  # somewhere else at the same instant: checked
+    assert obs.groups_checked == 2 and obs.collisions == 1
+
+
+def test_lockstep_clock_waits_for_the_state_after_each_command():
+    from agv_fleet_manager.ros.clock_logic import PendingAgvs, commanded_agvs
+
+    cfg = rcfg.clock_config_from_params({"step_s": 1.0, "sync_period_s": 1.0,
+                                         "sync_commands": True}, ["a", "b"])
+    clk = LockstepClock(cfg)
+    stamps = {"a": 2.0, "b": 2.0}
+    assert clk.missing(2.0, stamps, 2.0, True, commanded={"a", "b"},
+                       states_at_t={"a": 1, "b": 1}) == [
+        "state of a after its command", "state of b after its command"]
+    assert clk.missing(2.0, stamps, 2.0, True, commanded={"a", "b"},
+                       states_at_t={"a": 2, "b": 1}) == ["state of b after its command"]
+    assert clk.missing(2.0, stamps, 2.0, True, commanded={"a"},
+                       states_at_t={"a": 3, "b": 1}) == []
+    assert clk.missing(2.0, stamps, 2.0, True, commanded=None, states_at_t={}) == []
+    assert clk.missing(2.0, stamps, 1.0, True, commanded=set()) == ["planner status"]
+    off = LockstepClock(rcfg.clock_config_from_params({"step_s": 1.0, "sync_period_s": 1.0},
+                                                      ["a", "b"]))
+    assert off.missing(2.0, stamps, 2.0, True, commanded={"a"}, states_at_t={}) == []
+    # which AGVs a status says were commanded: those it has heard from, agv_count of them
+    assert commanded_agvs(2, "greedy", ["a", "b", "c"], [1.0, 0.0, -1.0]) == {"a", "b"}
+    assert commanded_agvs(3, "greedy", ["a", "b", "c"], [1.0, 0.0, -1.0]) is None
+    assert commanded_agvs(2, "previous", ["a", "b"], [1.0, 1.0]) == set()  # not published
+    # the wake-up filter: empty exactly when the full check can pass
+    p = PendingAgvs()
+    p.start(2.0, ["a", "b"], {"a": 1.0, "b": 1.0}, {"a": 1, "b": 1})
+    assert p.pending == {"a", "b"} and not p.update("a", 2.0, 1)
+    assert p.update("b", 2.0, 1)  # both reported: check
+    assert not p.commanded({"a", "b"}, {"a": 2.0, "b": 2.0}, {"a": 2, "b": 1})
+    assert p.pending == {"b"}  # a already reported after its command
+    assert p.update("b", 2.0, 2) and not p.pending
+
+
+def test_one_shot_logic_closed_loop_equals_the_in_process_benchmark(tmp_path):
+    """The nodes' logic wired by hand (no DDS), the ROS way: the fleet manager from state
+    reports and one-shot tasks, commands to mock AGVs, their states to the monitor. The
+    monitor's sum of costs and makespan are the in-process MovingAI benchmark's."""
+    from agv_fleet_manager.control.detours import DetourPolicy
+    from agv_fleet_manager.control.fleet import FleetManager
+    from agv_fleet_manager.core import load_plant
+    from agv_fleet_manager.ros.dispatch_logic import OneShotTasks
+    from benchmarks.movingai import movingai_config
+    from benchmarks.movingai import run as run_in_process
+
+    m, scen, plant_file = tiny_grid(tmp_path)
+    plant = load_plant(plant_file)
+    cfg = movingai_config(3, 1)
+    cells = CellGraph(plant, cfg.cell_length_m)
+    ids = [f"a{k:04d}" for k in range(len(TINY_PAIRS))]
+    goals = {a: g for a, (_, g) in zip(ids, TINY_PAIRS)}
+    fm = FleetManager(cells, cfg, make_controller("greedy", plant, cells, cfg), ids,
+                      detours=DetourPolicy())
+    for task in OneShotTasks(plant, goals).all():
+        assert fm.set_task(task) is None
+    agvs = {a: MockAgv(a, cells, cells.node_cell[s], 1.0) for a, (s, _) in zip(ids, TINY_PAIRS)}
+    obs = FleetObserver(plant, cells, ids, 1.0, 1.0, 0.5, substeps=4,
+                        goals={a: plant.xy(g) for a, g in goals.items()})
+
+    def report_states(t):
+        for a in agvs.values():
+            st = a.update(t)
+            assert fm.report_state(StateReport(a.agv_id, t, st.x, st.y, st.speed_mps,
+                                               st.status)) is None
+            obs.add_state(a.agv_id, t, st.x, st.y)
+
+    try:
+        for cycle in range(1, 100):
+            t = float(cycle)
+            report_states(t)
+            d = fm.plan_cycle(t, cycle, stale_after_s=2.0, deadline_s=5.0)
+            obs.note_cycle(t, complete=not d.snapshot.stale)
+            cmds = build_commands(d.outcome.plan, t, cells, 1.0, 3.0, cycle)
+            fm.hand_out(d.outcome.plan, cmds)
+            for c in cmds:
+                ok, why = agvs[c.agv_id].on_command(c, t)
+                assert ok, why
+            report_states(t)  # as the mock AGV node does after each command
+            if obs.all_at_goal_s is not None:
+                break
+    finally:
+        fm.shutdown()
+    obs.finish()
+    r = obs.report()
+    ref = run_in_process(str(m), str(scen), len(ids), "greedy", True, 200.0, 3, 1, 60.0)
+    assert ref["all_reached"] and r["at_goal"] == len(ids)
+    assert (r["sum_of_costs_s"], r["makespan_s"]) == (ref["sum_of_costs"], ref["makespan"])
+    assert r["collisions"] == 0 and r["safety_violations"] == 0
+
+
+# ---------------------------------------------------------------------------------------------
 # Environment, packaging, isolation
 
 

@@ -15,6 +15,7 @@ it is, between cells if need be, and waits for a new command.
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
 
 from ..control.messages import (
@@ -47,6 +48,30 @@ class AgvStateSpec:
     task_id: str = ""
 
 
+_TABLES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _tables(cells: CellGraph) -> tuple[dict, dict, dict]:
+    """Per plant (built once, shared by every AGV on it): the lane and offset of each
+    cell-to-cell move, the lane of each cell inside a lane, and the first move out of each
+    cell (for the initial heading)."""
+    t = _TABLES.get(cells)
+    if t is None:
+        of_move: dict[tuple[CellId, CellId], tuple[str, str, float]] = {}
+        of_cell: dict[CellId, tuple[str, str, float]] = {}
+        L = cells.cell_length_m
+        for (a, b), seq in cells.lane_cells.items():
+            for i, (c1, c2) in enumerate(zip(seq, seq[1:])):
+                of_move[(c1, c2)] = (a, b, i * L)
+                if 0 < i:
+                    of_cell.setdefault(c1, (a, b, i * L))
+        first: dict[CellId, CellId] = {}
+        for c1, c2 in sorted(cells.directed_moves):
+            first.setdefault(c1, c2)
+        t = _TABLES[cells] = (of_move, of_cell, first)
+    return t
+
+
 class MockAgv:
     """One simulated vehicle.
 
@@ -73,21 +98,21 @@ class MockAgv:
         self.event = ""  # the last notable thing that happened, for the log
         self.moves: list[tuple[CellId, CellId]] = []  # every cell-to-cell move, in order
         self.late_accepts = 0  # commands accepted while between cells (plan came late)
-        self._lane_of_move: dict[tuple[CellId, CellId], tuple[str, str, float]] = {}
-        self._lane_of_cell: dict[CellId, tuple[str, str, float]] = {}
-        L = cells.cell_length_m
-        for (a, b), seq in cells.lane_cells.items():
-            for i, (c1, c2) in enumerate(zip(seq, seq[1:])):
-                self._lane_of_move[(c1, c2)] = (a, b, i * L)
-                if 0 < i:
-                    self._lane_of_cell.setdefault(c1, (a, b, i * L))
 
     def _initial_yaw(self) -> float:
-        for c1, c2 in sorted(self.cells.directed_moves):
-            if c1 == self.cell:
-                (x1, y1), (x2, y2) = self.cells.xy[c1], self.cells.xy[c2]
-                return math.atan2(y2 - y1, x2 - x1)
-        return 0.0
+        c2 = _tables(self.cells)[2].get(self.cell)
+        if c2 is None:
+            return 0.0
+        (x1, y1), (x2, y2) = self.cells.xy[self.cell], self.cells.xy[c2]
+        return math.atan2(y2 - y1, x2 - x1)
+
+    @property
+    def _lane_of_move(self) -> dict:
+        return _tables(self.cells)[0]
+
+    @property
+    def _lane_of_cell(self) -> dict:
+        return _tables(self.cells)[1]
 
     # -- commands -------------------------------------------------------------------------
 

@@ -8,11 +8,17 @@ keep up, never ahead of them. A node that does not answer within ``wait_timeout_
 ``plan_wait_timeout_s`` for the planner) is waited for no longer that step; an AGV silent
 for ``live_window_s`` of plant time is not waited for at all, nor is a planner with no
 status publisher left.
+
+With ``sync_commands``, a cycle also waits, from each live AGV the planner's status says it
+commanded, for a second state for that instant (the mock AGVs publish one right after each
+command): so no AGV moves on before it has its command, and a lockstep run is the same run
+every time. Which AGVs were commanded is read from the status (:func:`commanded_agvs`), not
+from the commands themselves: that would be one more subscription per AGV.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+from collections.abc import Collection, Iterator, Mapping, Sequence
 
 from .config import ClockConfig
 
@@ -52,13 +58,91 @@ class LockstepClock:
                         f"{self.cfg.expected_clock_subscribers})")
         return miss
 
+    def live(self, t: float, agv_stamps: Mapping[str, float]) -> list[str]:
+        """AGVs heard from within ``live_window_s`` before ``t`` (the others are not waited
+        for)."""
+        return [a for a in self.cfg.agv_ids
+                if agv_stamps.get(a, -1e18) >= t - self.live_window_s - EPS]
+
     def missing(self, t: float, agv_stamps: Mapping[str, float], status_stamp: float | None,
-                planner_present: bool) -> list[str]:
-        """What instant ``t`` still waits for (empty: advance)."""
-        miss = [a for a in self.cfg.agv_ids
-                if agv_stamps.get(a, -1e18) >= t - self.live_window_s - EPS
-                and agv_stamps[a] < t - EPS]
-        if self.plan_due(t) and planner_present and (status_stamp is None
-                                                     or status_stamp < t - EPS):
+                planner_present: bool, *, commanded: Collection[str] | None = None,
+                states_at_t: Mapping[str, int] | None = None) -> list[str]:
+        """What instant ``t`` still waits for (empty: advance).
+
+        ``commanded`` (``sync_commands``): the AGVs the planner's status for ``t`` says it
+        sent a command (:func:`commanded_agvs`; None: unknown, do not wait for them);
+        ``states_at_t``: how many states the clock has seen from each AGV stamped ``t``."""
+        live = self.live(t, agv_stamps)
+        miss = [a for a in live if agv_stamps[a] < t - EPS]
+        if not (self.plan_due(t) and planner_present):
+            return miss
+        if status_stamp is None or status_stamp < t - EPS:
             miss.append("planner status")
+            return miss
+        if self.cfg.sync_commands and commanded:
+            counts = states_at_t or {}
+            miss += [f"state of {a} after its command" for a in live
+                     if a in commanded and abs(agv_stamps[a] - t) < EPS
+                     and counts.get(a, 0) < 2]
         return miss
+
+
+def commanded_agvs(agv_count: int, backend: str, input_agvs: Sequence[str],
+                   input_state_stamps_s: Sequence[float]) -> set[str] | None:
+    """The AGVs a planner status says were sent a command: the plan covers every AGV it has
+    heard from (``input_state_stamps_s`` >= 0), ``agv_count`` of them; none when the plan was
+    not published (``backend`` 'previous': ready too late). None when the two disagree (an
+    AGV heard only with bad data is not in the plan): then do not wait for commands."""
+    if backend == "previous" or agv_count == 0:
+        return set()
+    heard = {a for a, t in zip(input_agvs, input_state_stamps_s) if t >= 0.0}
+    return heard if len(heard) == agv_count else None
+
+
+class PendingAgvs:
+    """Which AGVs the current instant still waits for, kept up to date message by message, so
+    that the clock runs the full check (:meth:`LockstepClock.missing`, a pass over the whole
+    fleet) only when the instant may be complete, not on every message (a large fleet sends
+    several per AGV and instant). Only a wake-up filter: the full check decides.
+
+    An AGV is done for instant ``t`` when its newest state is stamped ``t`` (or later) and,
+    if it was commanded at ``t`` (:meth:`commanded`), it has reported twice at ``t`` (the mock
+    AGVs report once more right after each command).
+    """
+
+    def __init__(self):
+        self.t: float | None = None
+        self.pending: set[str] = set()
+        self.commanded_at: set[str] = set()
+
+    def _done(self, a: str, stamp: float, count: int) -> bool:
+        if stamp < self.t - EPS:
+            return False
+        return a not in self.commanded_at or stamp > self.t + EPS or count >= 2
+
+    def start(self, t: float, live, stamps: Mapping[str, float],
+              counts: Mapping[str, int]) -> None:
+        """Instant ``t`` begins; ``live``: the AGVs it waits for."""
+        self.t = t
+        self.commanded_at = set()
+        self.pending = {a for a in live
+                        if not self._done(a, stamps.get(a, -1e18), counts.get(a, 0))}
+
+    def commanded(self, agvs, stamps: Mapping[str, float], counts: Mapping[str, int]) -> bool:
+        """The planner's status for ``t`` says ``agvs`` got a command: each owes a state after
+        it. True when nothing is pending (time to run the full check)."""
+        if self.t is None:
+            return False
+        self.commanded_at = set(agvs)
+        for a in self.commanded_at:
+            if not self._done(a, stamps.get(a, -1e18), counts.get(a, 0)):
+                self.pending.add(a)
+        return not self.pending
+
+    def update(self, a: str, stamp: float, count: int) -> bool:
+        """AGV ``a`` reported; True when nothing is pending any more because of this (time to
+        run the full check)."""
+        if self.t is None or a not in self.pending or not self._done(a, stamp, count):
+            return False
+        self.pending.discard(a)
+        return not self.pending

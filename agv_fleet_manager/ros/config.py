@@ -45,9 +45,20 @@ MOCK_AGV_PARAMS: tuple[ParamSpec, ...] = (
 DISPATCHER_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("plant_file", "paper", "plant YAML/.map file, or a shipped plant name", "str"),
     ParamSpec("mode", "loops", "'loops': the plant's fleet routes; 'random': station to "
-              "station", "str"),
+              "station; 'goals': one task per AGV, to its entry of 'goals' (one-shot)", "str"),
     ParamSpec("seed", 0, "seed of the random tasks", "int", (0, _I32)),
-    ParamSpec("agv_ids", [], "AGVs to dispatch; empty: the plant file's fleet", "str_list"),
+    ParamSpec("agv_ids", [], "AGVs to dispatch; empty: the plant file's fleet (mode 'goals': "
+              "the AGVs of 'goals')", "str_list"),
+    ParamSpec("goals", [], "mode 'goals': 'AGV=GOAL' per AGV, GOAL a station of the plant or "
+              "a node that has a station", "str_list"),
+    ParamSpec("wait_for_subscribers", 0, "mode 'goals': send once /tasks has this many "
+              "readers (the planner, the monitor), in acknowledged batches", "int",
+              (0, 10000)),
+    ParamSpec("match_timeout_s", 120.0, "longest wait (wall s) for those readers, then send "
+              "anyway", "float", (0.0, 3600.0)),
+    ParamSpec("send_rate_hz", 10.0, "mode 'goals': tasks sent per second of wall time at most "
+              "(a planner adopts one in tens of ms on a large grid, and the topic queues only "
+              "100); 0: all at once", "float", (0.0, 100000.0)),
     ParamSpec("arrival_tolerance_m", 0.3, "an AGV this close to its station has arrived (m)",
               "float", (0.001, 100.0)),
     ParamSpec("agv_topic_prefix", "/agv", "topics are <prefix>/<id>/state", "str"),
@@ -75,6 +86,9 @@ CLOCK_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("start_time_s", 0.0, "first /clock value (s)", "float", (0.0, 1e9)),
     ParamSpec("end_time_s", 0.0, "stop advancing at this time (s; 0: never)", "float",
               (0.0, 1e9)),
+    ParamSpec("sync_commands", False, "at a cycle, also wait for every route command the "
+              "planner announced and each commanded AGV's state after it (deterministic "
+              "lockstep)", "bool"),
     ParamSpec("agv_topic_prefix", "/agv", "topics are <prefix>/<id>/state", "str"),
 )
 
@@ -86,6 +100,22 @@ MONITOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("duration_s", 0.0, "report and exit this long after the first plan (s; 0: on "
               "'report')", "float", (0.0, 1e9)),
     ParamSpec("emit_states", False, "print every AgvState as a JSON line", "bool"),
+    ParamSpec("emit_commands", True, "print every RouteCommand as a JSON line", "bool"),
+    ParamSpec("watch_commands", True, "subscribe to the route commands (counts, the violations'"
+              " context, the window from the first motion command); false: the window starts "
+              "at the first cycle that planned every AGV (fewer subscriptions, large fleets)",
+              "bool"),
+    ParamSpec("goals", [], "'AGV=GOAL' per AGV (GOAL a plant node or station): report when "
+              "each came to rest at its goal for good (one-shot sum of costs, makespan)",
+              "str_list"),
+    ParamSpec("stop_at_goals", False, "with 'goals': the final report as soon as every AGV "
+              "stands at its goal at one instant", "bool"),
+    ParamSpec("state_writers", True, "make each AGV's state writer at start, for the "
+              "'publish_state' command (tests; matching takes a while); false: when asked "
+              "(large fleets)", "bool"),
+    ParamSpec("substeps", 1, "contact is also checked at substeps - 1 points between two "
+              "consecutive checked instants (straight-line motion between reports; 1: only "
+              "at the reported instants)", "int", (1, 100)),
     ParamSpec("agv_topic_prefix", "/agv", "topics are <prefix>/<id>/state|route_command",
               "str"),
 )
@@ -150,6 +180,24 @@ def mock_agv_config_from_params(values: Mapping[str, Any]) -> MockAgvConfig:
                          p["agv_topic_prefix"].rstrip("/"), p["frame_id"])
 
 
+def parse_goals(entries: Sequence[str], where: str = "parameter 'goals'"
+                ) -> tuple[tuple[str, str], ...]:
+    """``'AGV=GOAL'`` entries as ``((agv, goal), ...)`` in the given order.
+
+    Raises:
+        ValueError: an entry without ``=``, an empty or invalid AGV id or goal, or an AGV
+            given twice (the entry is named).
+    """
+    out: list[tuple[str, str]] = []
+    for e in entries:
+        agv, eq, goal = (s.strip() for s in e.partition("="))
+        if not eq or not agv or not goal:
+            raise ValueError(f"{where}: {e!r} is not 'AGV=GOAL' (e.g. 'agv01=dock1')")
+        out.append((agv, goal))
+    check_agv_ids([a for a, _ in out], where)
+    return tuple(out)
+
+
 @dataclass(frozen=True)
 class DispatcherConfig:
     plant_file: str
@@ -158,16 +206,42 @@ class DispatcherConfig:
     agv_ids: tuple[str, ...]
     arrival_tolerance_m: float
     agv_topic_prefix: str
+    goals: tuple[tuple[str, str], ...] = ()  # mode 'goals': (AGV, station or node)
+    wait_for_subscribers: int = 0
+    match_timeout_s: float = 120.0
+    send_rate_hz: float = 10.0
+
+
+DISPATCH_MODES = ("loops", "random", "goals")
 
 
 def dispatcher_config_from_params(values: Mapping[str, Any],
                                   fleet_ids: Sequence[str] = ()) -> DispatcherConfig:
+    """Raises: TypeError, ValueError (parameter, value, fix)."""
     p = read_params(DISPATCHER_PARAMS, values)
-    if p["mode"] not in ("loops", "random"):
-        raise ValueError(f"parameter 'mode' = {p['mode']!r}; use 'loops' or 'random'")
-    ids = check_agv_ids(p["agv_ids"] or tuple(fleet_ids))
+    if p["mode"] not in DISPATCH_MODES:
+        raise ValueError(f"parameter 'mode' = {p['mode']!r}; use 'loops' or 'random' or "
+                         "'goals'")
+    goals = parse_goals(p["goals"])
+    if p["mode"] == "goals":
+        if not goals:
+            raise ValueError("mode 'goals' needs parameter 'goals': 'AGV=GOAL' per AGV")
+        named = [a for a, _ in goals]
+        ids = check_agv_ids(p["agv_ids"] or named)
+        extra = sorted(set(ids) - set(named))
+        if extra:
+            raise ValueError(f"AGV(s) {extra} of parameter 'agv_ids' have no entry in "
+                             "parameter 'goals'; add 'AGV=GOAL' for each")
+        goals = tuple(g for g in goals if g[0] in ids)
+    elif goals:
+        raise ValueError(f"parameter 'goals' is only for mode 'goals' (mode is "
+                         f"{p['mode']!r}); set mode 'goals' or leave 'goals' empty")
+    else:
+        ids = check_agv_ids(p["agv_ids"] or tuple(fleet_ids))
     return DispatcherConfig(p["plant_file"], p["mode"], p["seed"], ids,
-                            p["arrival_tolerance_m"], p["agv_topic_prefix"].rstrip("/"))
+                            p["arrival_tolerance_m"], p["agv_topic_prefix"].rstrip("/"),
+                            goals, p["wait_for_subscribers"], p["match_timeout_s"],
+                            p["send_rate_hz"])
 
 
 @dataclass(frozen=True)
@@ -183,6 +257,7 @@ class ClockConfig:
     start_time_s: float
     end_time_s: float
     agv_topic_prefix: str
+    sync_commands: bool = False
 
 
 def clock_config_from_params(values: Mapping[str, Any],
@@ -201,7 +276,7 @@ def clock_config_from_params(values: Mapping[str, Any],
                        p["plan_wait_timeout_s"], p["startup_timeout_s"],
                        p["expected_clock_subscribers"], p["max_real_time_factor"],
                        p["start_time_s"], p["end_time_s"],
-                       p["agv_topic_prefix"].rstrip("/"))
+                       p["agv_topic_prefix"].rstrip("/"), p["sync_commands"])
 
 
 @dataclass(frozen=True)
@@ -212,11 +287,30 @@ class MonitorConfig:
     duration_s: float
     emit_states: bool
     agv_topic_prefix: str
+    emit_commands: bool = True
+    goals: tuple[tuple[str, str], ...] = ()  # (AGV, node or station)
+    stop_at_goals: bool = False
+    substeps: int = 1
+    watch_commands: bool = True
+    state_writers: bool = True
 
 
 def monitor_config_from_params(values: Mapping[str, Any],
                                fleet_ids: Sequence[str] = ()) -> MonitorConfig:
+    """Raises: TypeError, ValueError (parameter, value, fix)."""
     p = read_params(MONITOR_PARAMS, values)
-    ids = check_agv_ids(p["agv_ids"] or tuple(fleet_ids))
+    goals = parse_goals(p["goals"])
+    ids = check_agv_ids(p["agv_ids"] or tuple(a for a, _ in goals) or tuple(fleet_ids))
+    if goals:
+        missing = sorted(set(ids) - {a for a, _ in goals})
+        if missing:
+            raise ValueError(f"parameter 'goals' has no entry for AGV(s) {missing[:10]}; "
+                             "give 'AGV=GOAL' for every watched AGV or leave 'goals' empty")
+        goals = tuple(g for g in goals if g[0] in ids)
+    if p["stop_at_goals"] and not goals:
+        raise ValueError("parameter 'stop_at_goals' is true but 'goals' is empty; give "
+                         "'AGV=GOAL' per AGV")
     return MonitorConfig(p["plant_file"], ids, p["dt_s"], p["duration_s"], p["emit_states"],
-                         p["agv_topic_prefix"].rstrip("/"))
+                         p["agv_topic_prefix"].rstrip("/"), p["emit_commands"], goals,
+                         p["stop_at_goals"], p["substeps"], p["watch_commands"],
+                         p["state_writers"])

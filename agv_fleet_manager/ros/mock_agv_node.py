@@ -7,11 +7,20 @@ Subscribes ``/agv/<id>/route_command``; publishes ``/agv/<id>/state`` (also righ
 command, so the planner sees the effect at once). Start positions: ``start_nodes`` or the
 plant file's fleet section. Run several in one process with ``-p agv_ids:="[agv01, agv02]"``;
 give each process its own node name (``-r __node:=mock_agv_1``).
+
+Under ``use_sim_time`` plant time stands still until the clock starts, and so does the state
+timer: until it moves, an AGV's state is published again (checked every second of wall time)
+whenever its state topic has gained a reader, and once more a second later, so that a node
+that matches late (the planner's volatile reader misses the first sample) knows every AGV
+before the first cycle, without a stream of states that would keep a large fleet's planner
+busy while it takes its tasks.
 """
 
 from __future__ import annotations
 
 from agv_fleet_msgs.msg import AgvState, RouteCommand
+from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 
 from ..core.cells import CellGraph
@@ -37,17 +46,27 @@ class MockAgvNode(Node):
                     f"AGV {a!r}: start node {node!r} is not a node of plant {plant.name!r}; "
                     "set parameter 'start_nodes' or add the AGV to the plant's fleet section")
             self.agvs[a] = MockAgv(a, cells, cells.node_cell[node], plant.params.speed_mps)
+        # without rclpy's default QoS-event handlers: fewer entities in every wait set
+        quiet_pub = PublisherEventCallbacks(use_default_callbacks=False)
+        quiet_sub = SubscriptionEventCallbacks(use_default_callbacks=False)
         self._pubs = {a: self.create_publisher(AgvState, qos.state_topic(cfg.agv_topic_prefix,
                                                                          a),
-                                               qos.state_writer_qos()) for a in self.agvs}
+                                               qos.state_writer_qos(),
+                                               event_callbacks=quiet_pub) for a in self.agvs}
         for a in self.agvs:
             self.create_subscription(RouteCommand, qos.command_topic(cfg.agv_topic_prefix, a),
-                                     lambda m, a=a: self._on_command(m, a), qos.command_qos())
+                                     lambda m, a=a: self._on_command(m, a), qos.command_qos(),
+                                     event_callbacks=quiet_sub)
         self._events = dict.fromkeys(self.agvs, "")
         self.create_timer(1.0 / cfg.publish_rate_hz, self._tick)
         now = self._now_s()
         for a in self.agvs:
             self._publish(a, now)
+        self._t_start = now
+        self._readers = dict.fromkeys(self.agvs, 0)  # matched readers of each state topic
+        self._again: set[str] = set()  # to publish once more at the next tick
+        self._startup = self.create_timer(1.0, self._startup_tick,
+                                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"mock AGVs {list(self.agvs)} on plant {plant.name!r}")
 
     def _now_s(self) -> float:
@@ -61,6 +80,22 @@ class MockAgvNode(Node):
             if "expired" in agv.event or "refused" in agv.event or "late" in agv.event:
                 self.get_logger().warning(f"{a}: {agv.event}")
         self._pubs[a].publish(convert.agv_state_msg(st, self.cfg.frame_id))
+
+    def _startup_tick(self) -> None:
+        """Until plant time moves (wall timer): publish again the state of each AGV whose
+        topic has gained a reader since the last tick, or did so the tick before."""
+        now = self._now_s()
+        if now > self._t_start + 1e-9:
+            self._startup.cancel()
+            return
+        again, self._again = self._again, set()
+        for a in self.agvs:
+            n = self._pubs[a].get_subscription_count()
+            if n > self._readers[a]:
+                self._again.add(a)
+            self._readers[a] = n
+            if a in again or a in self._again:
+                self._publish(a, now)
 
     def _tick(self) -> None:
         """Move every AGV to now and publish its state."""

@@ -9,17 +9,25 @@ clock); each group is checked for contact (straight-line distance below the AGV 
 collision) and for safety (distance along the lanes below the safety distance).
 Working rate is measured per time step ``dt``: an AGV that did not move between two
 consecutive step instants waited that step, at the cell it stood on.
+
+With ``substeps`` > 1, contact is also checked at points between two consecutive checked
+instants (at most ``dt`` apart), moving each AGV in a straight line between its two
+reported positions (the mock AGVs' motion model; what a head-on swap between two reports
+would hide). With goals (one-shot runs), it records when each AGV came to rest at its goal
+for good (the last time it arrived there and stayed), and the first instant at which every
+AGV stood at its goal.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import networkx as nx
 import numpy as np
+from scipy.spatial import cKDTree
 
 from ..core.cells import CellGraph
 from ..core.plant import Plant
@@ -97,11 +105,21 @@ class FleetObserver:
         dt_s: the time step; working rate is counted at multiples of it.
         safety_distance_m: required distance along lanes.
         agv_length_m: closer than this in a straight line is a collision.
+        goals: AGV id -> goal position (x, y) in m, for one-shot arrival times (optional).
+        substeps: contact is also checked at ``substeps - 1`` points between consecutive
+            checked instants (1: only at the reported instants).
+        goal_tolerance_m: an AGV this close to its goal position is there.
     """
 
     def __init__(self, plant: Plant, cells: CellGraph, agv_ids: Sequence[str], dt_s: float,
-                 safety_distance_m: float, agv_length_m: float):
-        self.geo = LaneGeometry(plant)
+                 safety_distance_m: float, agv_length_m: float, *,
+                 goals: Mapping[str, tuple[float, float]] | None = None, substeps: int = 1,
+                 goal_tolerance_m: float = 0.05):
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+            raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
+        reach = float(safety_distance_m) + float(agv_length_m) + 1.0
+        # distances along lanes only matter up to a few times the pairs' straight distance
+        self.geo = LaneGeometry(plant, cutoff_m=max(10.0, 3.0 * reach))
         self.cells = cells
         self.agv_ids = tuple(agv_ids)
         self.dt = float(dt_s)
@@ -130,6 +148,22 @@ class FleetObserver:
         # recent history per AGV, attached to violations: (t, x, y) and commands
         self._recent = {a: deque(maxlen=16) for a in self.agv_ids}
         self._recent_cmds = {a: deque(maxlen=3) for a in self.agv_ids}
+        self.substeps = substeps
+        self._reach = reach
+        self._prev_group: tuple[float, dict[str, tuple[float, float]]] | None = None
+        self._last_checked: tuple[int, dict[str, tuple[float, float]]] | None = None
+        self.interpolated_collisions = 0  # of collisions: seen between two reports
+        self._located: dict[tuple[float, float], tuple[int, float, float]] = {}
+        unknown = sorted(set(goals or ()) - set(self.agv_ids))
+        if unknown:
+            raise ValueError(f"goals for AGV(s) {unknown[:10]} that are not watched "
+                             f"({list(self.agv_ids)[:10]}...); add them to agv_ids")
+        self.goal_xy = {a: (float(x), float(y)) for a, (x, y) in (goals or {}).items()}
+        self.goal_tolerance_m = float(goal_tolerance_m)
+        self._goal_since: dict[str, float | None] = dict.fromkeys(self.goal_xy)
+        self._goal_stamp: dict[str, float] = {}
+        self.all_at_goal_s: float | None = None  # first instant every AGV stood at its goal
+        self.plan_origin_s: float | None = None  # first cycle that planned everyone
 
     def set_window(self, t0: float, duration_s: float) -> None:
         self.window = (t0, t0 + duration_s)
@@ -145,9 +179,18 @@ class FleetObserver:
         self.states += 1
         self._recent[agv_id].append((round(t, 3), round(x, 3), round(y, 3)))
         key = int(round(t * 1e6))
-        self._groups.setdefault(key, _Pending()).pos[agv_id] = (x, y)
         self._newest = max(self._newest, t)
         self._count_step(agv_id, t, x, y)
+        self._note_goal(agv_id, t, x, y)
+        last = self._last_checked
+        if last is not None and key == last[0]:
+            # Another state for the instant just checked (a mock AGV reports again after each
+            # command): check the instant again only if the AGV is somewhere else now.
+            old = last[1].get(agv_id)
+            if old is None or abs(old[0] - x) > 1e-9 or abs(old[1] - y) > 1e-9:
+                self._check_group(t, {**last[1], agv_id: (x, y)})
+            return
+        self._groups.setdefault(key, _Pending()).pos[agv_id] = (x, y)
         done = [k for k, g in self._groups.items()
                 if len(g.pos) == len(self.agv_ids) or k * 1e-6 < self._newest - 5.0]
         for k in sorted(done):
@@ -167,11 +210,42 @@ class FleetObserver:
             self.commands[agv_id] += 1
             self.last_command[agv_id] = (stamp_s, stamp_s + valid_for_s)
 
+    def note_cycle(self, instant_s: float, complete: bool) -> None:
+        """A planner cycle for ``instant_s``; ``complete``: it planned every AGV from its
+        state and with its task. The first complete one is where one-shot costs count
+        from (the in-process simulator's time 0)."""
+        if complete and self.plan_origin_s is None:
+            self.plan_origin_s = float(instant_s)
+
     def finish(self) -> None:
         for k in sorted(self._groups):
             self._check_group(k * 1e-6, self._groups.pop(k).pos)
 
     # -- checks ---------------------------------------------------------------------------
+
+    def _at_goal(self, agv_id: str, x: float, y: float) -> bool:
+        gx, gy = self.goal_xy[agv_id]
+        return math.hypot(x - gx, y - gy) <= self.goal_tolerance_m
+
+    def _note_goal(self, agv_id: str, t: float, x: float, y: float) -> None:
+        """Since when the AGV stands at its goal (its states in stamp order; older ones are
+        out of order and ignored)."""
+        if agv_id not in self.goal_xy or t < self._goal_stamp.get(agv_id, -math.inf) - 1e-9:
+            return
+        self._goal_stamp[agv_id] = t
+        if not self._at_goal(agv_id, x, y):
+            self._goal_since[agv_id] = None
+        elif self._goal_since[agv_id] is None:
+            self._goal_since[agv_id] = t
+
+    def _locate(self, xy: tuple[float, float]) -> tuple[int, float, float]:
+        key = (round(xy[0], 6), round(xy[1], 6))
+        loc = self._located.get(key)
+        if loc is None:
+            if len(self._located) > 200_000:  # bounded (positions mid-move are many)
+                self._located.clear()
+            loc = self._located[key] = self.geo.locate(*xy)
+        return loc
 
     def _count_step(self, agv_id: str, t: float, x: float, y: float) -> None:
         n = t / self.dt
@@ -189,39 +263,77 @@ class FleetObserver:
             c, _ = self.cells.nearest_cell(x, y)
             self.waiting_s_per_cell[c] += self.dt
 
+    def _check_between(self, t: float, pos: dict[str, tuple[float, float]],
+                       contact_now: set, detail: dict) -> None:
+        """Contact at the substeps between the previous checked instant and ``t``."""
+        prev = self._prev_group
+        if self.substeps < 2 or prev is None or not 0 < t - prev[0] <= self.dt + 1e-6:
+            return
+        ids = sorted(set(pos) & set(prev[1]))
+        if len(ids) < 2:
+            return
+        a = np.array([prev[1][i] for i in ids])
+        b = np.array([pos[i] for i in ids])
+        for k in range(1, self.substeps):
+            f = k / self.substeps
+            p = a + f * (b - a)
+            for i, j in sorted(cKDTree(p).query_pairs(self.length)):
+                d_e = float(np.hypot(*(p[i] - p[j])))
+                self.min_euclid_m = min(self.min_euclid_m, d_e)
+                if d_e < self.length - 1e-9:
+                    pair = (ids[i], ids[j])
+                    if pair not in contact_now:
+                        contact_now.add(pair)
+                        detail[pair] = {
+                            "interpolated": True, "t_between": round(prev[0] + f * (
+                                t - prev[0]), 6), "euclid_m": round(d_e, 4),
+                            "pos": {ids[i]: tuple(p[i]), ids[j]: tuple(p[j])},
+                            "history": {x: list(self._recent[x]) for x in pair},
+                            "commands": {x: list(self._recent_cmds[x]) for x in pair}}
+
     def _check_group(self, t: float, pos: dict[str, tuple[float, float]]) -> None:
         self.groups_checked += 1
         ids = sorted(pos)
-        located = {a: self.geo.locate(*pos[a]) for a in ids}
         contact_now, unsafe_now = set(), set()
         detail = {}
-        for i, a in enumerate(ids):
-            for b in ids[i + 1:]:
-                (xa, ya), (xb, yb) = pos[a], pos[b]
-                d_e = math.hypot(xa - xb, ya - yb)
-                if d_e > self.safety + self.length + 1.0:
-                    continue  # cannot be closer along the lanes than in a straight line
-                d_l = self.geo.distance(located[a][:2], located[b][:2])
-                self.min_euclid_m = min(self.min_euclid_m, d_e)
-                if d_l < self.min_lane_m:
-                    self.min_lane_m = d_l
-                    self.worst = {"t": t, "agvs": [a, b], "lane_m": d_l, "euclid_m": d_e}
-                if d_e < self.length - 1e-9:
-                    contact_now.add((a, b))
-                if d_l < self.safety - 1e-6:
-                    unsafe_now.add((a, b))
-                if d_l < self.safety - 1e-6 or d_e < self.length - 1e-9:
-                    detail[(a, b)] = {
-                        "lane_m": round(d_l, 4), "euclid_m": round(d_e, 4),
-                        "pos": {a: pos[a], b: pos[b]},
-                        "history": {a: list(self._recent[a]), b: list(self._recent[b])},
-                        "commands": {a: list(self._recent_cmds[a]),
-                                     b: list(self._recent_cmds[b])}}
-        for pair in contact_now - self._contact:
+        self._check_between(t, pos, contact_now, detail)
+        between = set(contact_now)
+        self._prev_group = (t, pos)
+        key = int(round(t * 1e6))
+        if self._last_checked is None or key >= self._last_checked[0]:
+            self._last_checked = (key, pos)
+        if self.goal_xy and self.all_at_goal_s is None and len(pos) == len(self.agv_ids) \
+                and all(self._at_goal(a, *pos[a]) for a in ids):
+            self.all_at_goal_s = t
+        pts = np.array([pos[a] for a in ids]) if ids else np.zeros((0, 2))
+        # pairs farther apart in a straight line cannot be closer along the lanes
+        near = sorted(cKDTree(pts).query_pairs(self._reach)) if len(ids) > 1 else []
+        for i, j in near:
+            a, b = ids[i], ids[j]
+            (xa, ya), (xb, yb) = pos[a], pos[b]
+            d_e = math.hypot(xa - xb, ya - yb)
+            d_l = self.geo.distance(self._locate(pos[a])[:2], self._locate(pos[b])[:2])
+            self.min_euclid_m = min(self.min_euclid_m, d_e)
+            if d_l < self.min_lane_m:
+                self.min_lane_m = d_l
+                self.worst = {"t": t, "agvs": [a, b], "lane_m": d_l, "euclid_m": d_e}
+            if d_e < self.length - 1e-9:
+                contact_now.add((a, b))
+            if d_l < self.safety - 1e-6:
+                unsafe_now.add((a, b))
+            if d_l < self.safety - 1e-6 or d_e < self.length - 1e-9:
+                detail[(a, b)] = {
+                    "lane_m": round(d_l, 4), "euclid_m": round(d_e, 4),
+                    "pos": {a: pos[a], b: pos[b]},
+                    "history": {a: list(self._recent[a]), b: list(self._recent[b])},
+                    "commands": {a: list(self._recent_cmds[a]),
+                                 b: list(self._recent_cmds[b])}}
+        for pair in sorted(contact_now - self._contact):
             self.collisions += 1
+            self.interpolated_collisions += pair in between
             self.violations.append({"t": t, "kind": "collision", "agvs": list(pair),
                                     **detail[pair]})
-        for pair in unsafe_now - self._unsafe:
+        for pair in sorted(unsafe_now - self._unsafe):
             self.safety_violations += 1
             self.violations.append({"t": t, "kind": "safety", "agvs": list(pair),
                                     **detail[pair]})
@@ -257,4 +369,31 @@ class FleetObserver:
             "solve_latency_ms": _percentiles([s["solve_time_s"] for s in sts]),
             "commands": dict(self.commands),
             "waiting_s_per_cell": self.waiting_s_per_cell.tolist(),
+            "substeps": self.substeps,
+            "interpolated_collisions": self.interpolated_collisions,
+            **self.goal_report(),
         }
+
+    def n_at_goal(self) -> int:
+        """How many AGVs stand at their goal (by their newest state)."""
+        return sum(s is not None for s in self._goal_since.values())
+
+    def goal_report(self) -> dict:
+        """One-shot measures (empty without goals): per AGV the instant since which it has
+        stood at its goal (None: not there now), how many are there, the first instant all
+        were, and costs counted from the first planner cycle that planned every AGV (else
+        from the first motion command; an AGV that started at its goal costs 0): sum of
+        costs and makespan once all are there."""
+        if not self.goal_xy:
+            return {}
+        t0 = self.plan_origin_s
+        if t0 is None:
+            t0 = self.window[0] if self.window else 0.0
+        since = dict(self._goal_since)
+        costs = {a: max(0.0, s - t0) for a, s in since.items() if s is not None}
+        every = len(costs) == len(self.goal_xy)
+        return {"goal_since_s": since, "at_goal": len(costs), "all_at_goal_s":
+                self.all_at_goal_s, "cost_origin_s": t0, "costs_s": costs,
+                "sum_of_costs_s": float(sum(costs.values())) if every else None,
+                "sum_of_costs_at_goal_s": float(sum(costs.values())),
+                "makespan_s": float(max(costs.values(), default=0.0)) if every else None}

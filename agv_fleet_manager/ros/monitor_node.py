@@ -4,8 +4,14 @@ It subscribes to every AGV's state and route commands, the planner's status and
 /diagnostics, feeds :class:`agv_fleet_manager.ros.monitor_logic.FleetObserver` (safety
 distance, collisions, working rate, waiting per cell) and prints one JSON object per line on
 stdout: ``ready``, ``status``, ``command``, ``diagnostics``, ``state`` (if ``emit_states``),
-``param_result``, ``watching`` (once it has a state from every AGV), ``report`` (with
-``final: true`` at the end of ``duration_s``; the window starts at the first motion command).
+``param_result``, ``watching`` (once it has a state from every AGV), ``tasks`` (with
+``goals``: once it has seen a task on ``/tasks`` for every AGV, and with every further round
+of them), ``report`` (with ``final: true`` at the end of ``duration_s``, or with
+``stop_at_goals`` once every AGV stands at its goal; the window starts at the first motion
+command, or with ``watch_commands`` false, which drops the command subscriptions, at the
+first cycle that planned every AGV). With ``goals`` the reports carry each AGV's arrival for
+good at its goal, sum of costs and makespan
+(:meth:`~agv_fleet_manager.ros.monitor_logic.FleetObserver.goal_report`).
 
 It also reads JSON commands on stdin (for tests and scripts):
 ``{"cmd": "set_param", "node": "/planner", "name": "solver", "value": "highs"}``,
@@ -26,9 +32,10 @@ import threading
 import time
 
 import rclpy
-from agv_fleet_msgs.msg import AgvState, PlannerStatus, RouteCommand
+from agv_fleet_msgs.msg import AgvState, PlannerStatus, RouteCommand, Task
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.srv import SetParameters
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -36,6 +43,7 @@ from ..core.cells import CellGraph
 from ..core.plant import load_plant
 from . import _node, convert, qos
 from .config import MONITOR_PARAMS, monitor_config_from_params, resolve_plant_file
+from .dispatch_logic import goal_node
 from .monitor_logic import FleetObserver
 
 
@@ -56,30 +64,44 @@ class FleetMonitorNode(Node):
         self.plant = load_plant(resolve_plant_file(vals["plant_file"]))
         self.cfg = monitor_config_from_params(vals, [f.agv_id for f in self.plant.fleet])
         cells = CellGraph(self.plant, self.plant.params.speed_mps * self.cfg.dt_s)
+        goals = {a: self.plant.xy(goal_node(self.plant, g)) for a, g in self.cfg.goals}
         self.obs = FleetObserver(self.plant, cells, self.cfg.agv_ids, self.cfg.dt_s,
                                  self.plant.params.safety_distance_m,
-                                 self.plant.params.agv_length_m)
+                                 self.plant.params.agv_length_m, goals=goals,
+                                 substeps=self.cfg.substeps)
+        self._tasks_seen: dict[str, int] = {}  # AGV -> how many times its task was seen
         self._out = out or sys.stdout
         self._lock = threading.Lock()
         self._latest: dict[str, float] = {}
         self._done = False
         self._emit_states = self.cfg.emit_states
         p = self.cfg.agv_topic_prefix
+        # Per-AGV entities without rclpy's default QoS-event handlers (each one more entity
+        # in every wait set the executor builds, per message, on a big fleet).
+        quiet = SubscriptionEventCallbacks(use_default_callbacks=False)
         for a in self.cfg.agv_ids:
             self.create_subscription(AgvState, qos.state_topic(p, a), self._on_state,
-                                     qos.state_every_reader_qos())
-            self.create_subscription(RouteCommand, qos.command_topic(p, a), self._on_command,
-                                     qos.command_qos())
+                                     qos.state_every_reader_qos(), event_callbacks=quiet)
+            if self.cfg.watch_commands:
+                self.create_subscription(RouteCommand, qos.command_topic(p, a),
+                                         self._on_command, qos.command_qos(),
+                                         event_callbacks=quiet)
         self.create_subscription(PlannerStatus, qos.STATUS_TOPIC, self._on_status,
                                  qos.status_qos())
         self.create_subscription(DiagnosticArray, qos.DIAGNOSTICS_TOPIC, self._on_diag,
                                  qos.diagnostics_qos())
+        if self.cfg.goals:  # room for every AGV's task in the queue (a fleet's burst)
+            tq = qos.task_qos()
+            tq.depth = max(tq.depth, 2 * len(self.cfg.agv_ids))
+            self.create_subscription(Task, qos.TASK_TOPIC, self._on_task, tq)
         # Writers for injecting states (tests), made now: DDS matching is not instantaneous
         # or symmetric, and a best-effort reader drops samples of a writer it has not matched.
+        quiet_pub = PublisherEventCallbacks(use_default_callbacks=False)
         self._state_pubs: dict[str, object] = {
             qos.state_topic(p, a): self.create_publisher(AgvState, qos.state_topic(p, a),
-                                                         qos.state_writer_qos())
-            for a in self.cfg.agv_ids}
+                                                         qos.state_writer_qos(),
+                                                         event_callbacks=quiet_pub)
+            for a in (self.cfg.agv_ids if self.cfg.state_writers else ())}
         self._param_clients: dict[str, object] = {}
         self._idle = threading.Event()  # never set: a sleep the executor can't be stuck in
         self._stdin = threading.Thread(target=self._read_stdin, name="monitor-stdin",
@@ -123,9 +145,23 @@ class FleetMonitorNode(Node):
                 self.obs.set_window(t, self.cfg.duration_s or 1e12)
             self.obs.add_command(m.agv_id, t, valid, [int(w.cell) for w in m.waypoints],
                                  m.plan_id)
-        self.emit({"event": "command", "agv": m.agv_id, "t": t, "plan_id": m.plan_id,
-                   "valid_for": valid, "hold": m.hold, "n": len(m.waypoints),
-                   "cells": [int(w.cell) for w in m.waypoints]})
+        if self.cfg.emit_commands:
+            self.emit({"event": "command", "agv": m.agv_id, "t": t, "plan_id": m.plan_id,
+                       "valid_for": valid, "hold": m.hold, "n": len(m.waypoints),
+                       "cells": [int(w.cell) for w in m.waypoints]})
+
+    def _on_task(self, m: Task) -> None:
+        """Note which AGVs have a task: with goals, ``tasks`` (``rounds``: how many times
+        each has been sent at least) once every one has, and again with every round."""
+        with self._lock:
+            if m.agv_id not in self.obs.goal_xy:
+                return
+            n = self._tasks_seen[m.agv_id] = self._tasks_seen.get(m.agv_id, 0) + 1
+            rounds = min(self._tasks_seen.values()) if len(self._tasks_seen) == len(
+                self.obs.goal_xy) else 0
+            new_round = rounds == n  # this one completed a round
+        if rounds and new_round:
+            self.emit({"event": "tasks", "n": len(self._tasks_seen), "rounds": rounds})
 
     def _on_status(self, m: PlannerStatus) -> None:
         t = convert.time_to_s(m.header.stamp)
@@ -133,11 +169,21 @@ class FleetMonitorNode(Node):
             if m.cycle > 0:
                 self.obs.add_status(t, m.cycle, m.backend, m.solve_time_s, m.fallback,
                                     list(m.stale_agvs), m.message)
+                planned = set(m.input_agvs) >= set(self.cfg.agv_ids)
+                complete = planned and not m.stale_agvs and all(m.input_task_ids)
+                self.obs.note_cycle(m.cycle_instant_s, complete)
+                if complete and self.obs.window is None and not self.cfg.watch_commands:
+                    self.obs.set_window(m.cycle_instant_s, self.cfg.duration_s or 1e12)
+            extra = {}
+            if self.obs.goal_xy:
+                extra = {"at_goal": self.obs.n_at_goal(),
+                         "without_task": [a for a, tid in zip(m.input_agvs, m.input_task_ids)
+                                          if not tid][:20]}
         self.emit({"event": "status", "t": t, "cycle": m.cycle, "backend": m.backend,
                    "solve_time_s": m.solve_time_s, "feasible": m.feasible,
                    "fallback": m.fallback, "working_rate": m.working_rate,
                    "agv_count": m.agv_count, "stale": list(m.stale_agvs),
-                   "message": m.message})
+                   "message": m.message, "instant": m.cycle_instant_s, **extra})
 
     def _on_diag(self, m: DiagnosticArray) -> None:
         for s in m.status:
@@ -146,13 +192,20 @@ class FleetMonitorNode(Node):
                 "message": s.message, "values": {kv.key: kv.value for kv in s.values}})
 
     def _maybe_finish(self) -> None:
-        if self._done or not self.cfg.duration_s or self.obs.window is None:
+        if self._done:
             return
-        end = self.obs.window[1]
-        with self._lock:
-            if len(self._latest) < len(self.cfg.agv_ids) or min(self._latest.values()) < end:
+        if self.cfg.stop_at_goals and self.obs.all_at_goal_s is not None:
+            with self._lock:
+                self._done = True
+        else:
+            if not self.cfg.duration_s or self.obs.window is None:
                 return
-            self._done = True
+            end = self.obs.window[1]
+            with self._lock:
+                if len(self._latest) < len(self.cfg.agv_ids) or \
+                        min(self._latest.values()) < end:
+                    return
+                self._done = True
         self.report(final=True)
         rclpy.try_shutdown()
 

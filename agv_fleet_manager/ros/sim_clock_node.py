@@ -3,8 +3,9 @@
 Plant time advances in steps of ``step_s`` as soon as the AGVs have reported each instant
 and, every ``sync_period_s``, the planner has published that cycle's status: faster than real
 time when the nodes keep up (optionally capped by ``max_real_time_factor``), never ahead of
-them. This is a simulation device, honest about it: a plant runs on wall time. Logic:
-:mod:`agv_fleet_manager.ros.clock_logic`. The node itself runs on wall time.
+them. This is a simulation device, honest about it: a plant runs on wall time. With
+``sync_commands`` a cycle also waits until every AGV has its route command: a state after
+it (see :mod:`agv_fleet_manager.ros.clock_logic`, the logic). The node itself runs on wall time.
 """
 
 from __future__ import annotations
@@ -13,12 +14,13 @@ import threading
 import time
 
 from agv_fleet_msgs.msg import AgvState, PlannerStatus
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from ..core.plant import load_plant
 from . import _node, convert, qos
-from .clock_logic import LockstepClock
+from .clock_logic import LockstepClock, PendingAgvs, commanded_agvs
 from .config import CLOCK_PARAMS, clock_config_from_params, resolve_plant_file
 
 
@@ -36,10 +38,19 @@ class SimClockNode(Node):
         self._stamps: dict[str, float] = {}
         self._status_stamp: float | None = None
         self._status_seen = False
+        self._commanded: set[str] | None = None  # by the newest status's cycle
+        self._at_newest: dict[str, int] = {}  # states seen per AGV at its newest stamp
+        self._pending = PendingAgvs()  # wake-up filter
+        self._t_states = self._t_status = None  # when this instant's states / status came
+        self._prof = {"steps": 0, "wall_s": 0.0, "states_s": 0.0, "planner_s": 0.0,
+                      "commands_s": 0.0, "cycles": 0}
+        # Per-AGV subscriptions without rclpy's default QoS-event handlers: each handler is
+        # one more entity in every wait set the executor builds (per message, on a big fleet).
+        quiet = SubscriptionEventCallbacks(use_default_callbacks=False)
         for a in self.cfg.agv_ids:
             self.create_subscription(AgvState, qos.state_topic(self.cfg.agv_topic_prefix, a),
                                      lambda m, a=a: self._on_state(m, a),
-                                     qos.state_every_reader_qos())
+                                     qos.state_every_reader_qos(), event_callbacks=quiet)
         self.create_subscription(PlannerStatus, qos.STATUS_TOPIC, self._on_status,
                                  qos.status_qos())
         self.now_s = self.cfg.start_time_s
@@ -51,17 +62,46 @@ class SimClockNode(Node):
         """Note the newest instant each AGV has reported."""
         t = convert.time_to_s(msg.header.stamp)
         with self._cv:
-            self._stamps[a] = max(t, self._stamps.get(a, -1e18))
-            self._cv.notify_all()
+            old = self._stamps.get(a, -1e18)
+            if t > old + 1e-9:
+                self._stamps[a], self._at_newest[a] = t, 1
+            elif t > old - 1e-9:
+                self._at_newest[a] = self._at_newest.get(a, 0) + 1
+            if self._pending.update(a, self._stamps[a], self._at_newest[a]):
+                if self._t_states is None:
+                    self._t_states = time.monotonic()
+                self._cv.notify_all()
 
     def _on_status(self, msg: PlannerStatus) -> None:
         """Note the planner's newest cycle."""
         t = convert.time_to_s(msg.header.stamp)
         with self._cv:
             self._status_seen = True
-            if msg.cycle > 0:
-                self._status_stamp = max(t, self._status_stamp or -1e18)
+            if msg.cycle > 0 and t >= (self._status_stamp or -1e18):
+                self._status_stamp = t
+                self._t_status = time.monotonic()
+                if self.cfg.sync_commands:
+                    self._commanded = commanded_agvs(
+                        int(msg.agv_count), msg.backend, list(msg.input_agvs),
+                        list(msg.input_state_stamps_s))
+                    if self._commanded is None:
+                        self.get_logger().warning(
+                            f"cycle {msg.cycle}: cannot tell which AGVs got a command "
+                            f"({msg.agv_count} commands); not waiting for them this cycle",
+                            throttle_duration_sec=60.0)
+                    elif abs(t - self.now_s) < 1e-6:
+                        self._pending.commanded(self._commanded, self._stamps,
+                                                self._at_newest)
             self._cv.notify_all()
+
+    def _missing(self, t: float, present: bool) -> list[str]:
+        """What instant ``t`` still waits for (under the lock)."""
+        commanded = None
+        if self.cfg.sync_commands and self._status_stamp is not None \
+                and self._status_stamp >= t - 1e-6:
+            commanded = self._commanded
+        return self.logic.missing(t, self._stamps, self._status_stamp, present,
+                                  commanded=commanded, states_at_t=self._at_newest)
 
     def _publish(self, t: float) -> None:
         m = Clock()
@@ -88,29 +128,60 @@ class SimClockNode(Node):
         for t in self.logic.times():
             if self._stop.is_set():
                 return
-            self.now_s = t
-            self._publish(t)
             due = self.logic.plan_due(t)
-            wait_s = cfg.plan_wait_timeout_s if due else cfg.wait_timeout_s
-            deadline = time.monotonic() + wait_s
             present = not due or self.count_publishers(qos.STATUS_TOPIC) > 0
             with self._cv:
+                self.now_s = t
+                self._pending.start(t, self.logic.live(t, self._stamps), self._stamps,
+                                    self._at_newest)
+                self._t_states = None if self._pending.pending else time.monotonic()
+                self._t_status = None
+                t0 = time.monotonic()
+            self._publish(t)
+            wait_s = cfg.plan_wait_timeout_s if due else cfg.wait_timeout_s
+            deadline = t0 + wait_s
+            with self._cv:
+                check = True
                 while not self._stop.is_set():
-                    miss = self.logic.missing(t, self._stamps, self._status_stamp, present)
-                    if not miss:
-                        break
+                    if check or not self._pending.pending:  # else: not complete yet
+                        miss = self._missing(t, present)
+                        if not miss:
+                            break
                     left = deadline - time.monotonic()
                     if left <= 0:
                         log.warning(f"t = {t:.3f} s: advancing without {', '.join(miss)} "
                                     f"after {wait_s} s")
                         break
-                    if not self._cv.wait(min(left, 0.25)):
+                    check = not self._cv.wait(min(left, 0.25))
+                    if check:
                         self._publish(t)  # /clock is best-effort: say it again
+                self._profile(t0, due)
             if cfg.max_real_time_factor > 0:
                 ahead = (t - plant0) / cfg.max_real_time_factor - (time.monotonic() - wall0)
                 if ahead > 0:
                     self._stop.wait(ahead)
         log.info(f"end time {cfg.end_time_s} s reached; the clock stays there")
+
+    def _profile(self, t0: float, due: bool) -> None:
+        """Where the lockstep waits (under the lock), logged after 10, 50, then every 100
+        steps: wall s per step until the AGVs' states were in, then (cycles) until the
+        planner's status, then until the commands and the states after them."""
+        p, end = self._prof, time.monotonic()
+        p["steps"] += 1
+        p["wall_s"] += end - t0
+        states = min(self._t_states or end, end)
+        p["states_s"] += states - t0
+        if due:
+            status = min(max(self._t_status or end, states), end)
+            p["cycles"] += 1
+            p["planner_s"] += status - states
+            p["commands_s"] += end - status
+        if p["steps"] in (10, 50) or p["steps"] % 100 == 0:
+            n, c = p["steps"], max(p["cycles"], 1)
+            self.get_logger().info(
+                f"lockstep profile, {n} steps: {p['wall_s'] / n:.3f} s/step wall; AGV states "
+                f"{p['states_s'] / n:.3f} s/step, planner {p['planner_s'] / c:.3f} s/cycle, "
+                f"commands and states after them {p['commands_s'] / c:.3f} s/cycle")
 
     def close(self) -> None:
         self._stop.set()

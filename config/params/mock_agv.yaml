@@ -4,6 +4,7 @@
 /**:
   ros__parameters:
     plant_file: paper
+    # start_nodes: ['3,4']       # per AGV of agv_ids; default: the plant file's fleet
     publish_rate_hz: 10.0        # AgvState rate on the node clock (plant time with sim time)
     agv_topic_prefix: /agv
     frame_id: map

@@ -11,4 +11,5 @@ sim_clock:
     max_real_time_factor: 0.0    # 0 = as fast as the nodes keep up
     start_time_s: 0.0
     end_time_s: 0.0              # 0 = never stop
+    sync_commands: false         # true: a cycle also waits until every AGV has its command
     agv_topic_prefix: /agv
