@@ -108,7 +108,7 @@ MODULE_LAYERS = {
     "test_fleet.py": ("sim",),
     "test_maneuver.py": ("unit",),
     "test_params.py": ("unit",),
-    "test_planner.py": ("unit",),
+    "test_optimising.py": ("unit",),
     "test_plant.py": ("unit",),
     "test_problem.py": ("unit",),
     "test_property.py": ("unit",),

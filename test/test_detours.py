@@ -8,7 +8,7 @@ import dimod
 import numpy as np
 import pytest
 
-from agv_fleet_manager.control.detours import DetourPlanner, DetourPolicy
+from agv_fleet_manager.control.detours import DetourPolicy, DetourSearch
 from agv_fleet_manager.control.factory import make_controller
 from agv_fleet_manager.core import (
     AgvSnapshot,
@@ -112,7 +112,7 @@ def test_parked_agv_is_bypassed_on_a_loop():
 def test_detour_candidates_cells_and_weights():
     plant = corridor(7, 3)
     cells = CellGraph(plant, 1.0)
-    dp = DetourPlanner(cells)
+    dp = DetourSearch(cells)
     c = cells.node_cell
     goal = c["c6"]
     primary = dp.shortest(c["c3"], goal)
@@ -181,7 +181,7 @@ def _dense_detour_snapshot(seed: int, n: int):
     """A generated warehouse made two-way, AGVs with detours and random priorities."""
     plant = _two_way_warehouse()
     cells = CellGraph(plant, 1.0)
-    dp = DetourPlanner(cells)
+    dp = DetourSearch(cells)
     rng = np.random.default_rng(seed)
     occupied = rng.choice(cells.num_cells, size=n, replace=False)
     mask = np.zeros(cells.num_cells, bool)
@@ -314,7 +314,7 @@ def test_refuge_is_off_the_other_route_and_respects_the_check():
 
     plant = corridor(7, 3)
     cells = CellGraph(plant, 1.0)
-    dp = DetourPlanner(cells)
+    dp = DetourSearch(cells)
     c = cells.node_cell
     avoid = np.zeros(cells.num_cells, bool)
     avoid[[c[f"c{k}"] for k in range(7)]] = True  # the other's route: the whole corridor

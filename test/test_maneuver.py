@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from agv_fleet_manager.control.coordination import Coordinator
-from agv_fleet_manager.control.detours import DetourPlanner, DetourPolicy
+from agv_fleet_manager.control.detours import DetourPolicy, DetourSearch
 from agv_fleet_manager.control.factory import make_controller
 from agv_fleet_manager.control.maneuver import Maneuver, joint_plan, plan_is_valid, region
 from agv_fleet_manager.core import CellGraph, PlanningConfig
@@ -19,7 +19,7 @@ from .test_detours import GRID, corridor
 
 def _setup(plant):
     cells = CellGraph(plant, GRID.cell_length_m)
-    return cells, DetourPlanner(cells)
+    return cells, DetourSearch(cells)
 
 
 def same_cell(c):  # separation of one cell: only the cell itself is taken

@@ -44,16 +44,16 @@ from agv_fleet_manager.core import (
 )
 from agv_fleet_manager.ros import config as rcfg
 from agv_fleet_manager.ros import env as ros_env
-from agv_fleet_manager.ros.agv_logic import MockAgv
-from agv_fleet_manager.ros.clock_logic import LockstepClock
-from agv_fleet_manager.ros.dispatch_logic import RandomStationTasks, loop_tasks
-from agv_fleet_manager.ros.monitor_logic import FleetObserver, LaneGeometry
+from agv_fleet_manager.ros.fleet_observer import FleetObserver, LaneGeometry
+from agv_fleet_manager.ros.lockstep import LockstepClock
+from agv_fleet_manager.ros.mock_vehicle import MockAgv
+from agv_fleet_manager.ros.task_feeds import RandomStationTasks, loop_tasks
 from agv_fleet_manager.sim.simulator import Simulator
 
 from .conftest import ROOT
 
-LOGIC_MODULES = ["config", "agv_logic", "dispatch_logic", "monitor_logic",
-                 "clock_logic", "env", "demo"]
+LOGIC_MODULES = ["config", "mock_vehicle", "task_feeds", "fleet_observer",
+                 "lockstep", "env", "demo"]
 
 
 @pytest.fixture()
@@ -751,7 +751,7 @@ def test_goal_parameters_are_checked_with_the_value_and_the_fix():
 
 def test_one_shot_tasks_name_stations_and_are_sent_again_when_missing(tmp_path, paper_plant):
     from agv_fleet_manager.core import load_plant
-    from agv_fleet_manager.ros.dispatch_logic import OneShotTasks, goal_node
+    from agv_fleet_manager.ros.task_feeds import OneShotTasks, goal_node
 
     _, _, plant_file = tiny_grid(tmp_path)
     plant = load_plant(plant_file)
@@ -864,7 +864,7 @@ def test_observer_checks_an_instant_again_only_when_a_position_changed(tmp_path)
 
 
 def test_lockstep_clock_waits_for_the_state_after_each_command():
-    from agv_fleet_manager.ros.clock_logic import PendingAgvs, commanded_agvs
+    from agv_fleet_manager.ros.lockstep import PendingAgvs, commanded_agvs
 
     cfg = rcfg.clock_config_from_params({"step_s": 1.0, "sync_period_s": 1.0,
                                          "sync_commands": True}, ["a", "b"])
@@ -903,7 +903,7 @@ def test_one_shot_logic_closed_loop_equals_the_in_process_benchmark(tmp_path):
     from agv_fleet_manager.control.detours import DetourPolicy
     from agv_fleet_manager.control.fleet import FleetManager
     from agv_fleet_manager.core import load_plant
-    from agv_fleet_manager.ros.dispatch_logic import OneShotTasks
+    from agv_fleet_manager.ros.task_feeds import OneShotTasks
     from benchmarks.movingai import movingai_config
     from benchmarks.movingai import run as run_in_process
 

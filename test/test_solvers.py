@@ -126,7 +126,7 @@ def test_exact_refuses_big_components(paper_cells, config):
 def test_gurobi_size_limit_is_a_typed_error():
     if not availability("gurobi"):
         pytest.skip(availability("gurobi").reason)
-    from .test_planner import big_problem
+    from .test_optimising import big_problem
 
     p = big_problem(n_agvs=400)
     assert p.num_variables > 2000

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..core.cells import CellGraph
 from ..core.types import AgvSnapshot, FleetSnapshot, PlanningConfig
-from .detours import DetourPlanner, DetourPolicy, refuge_path, standoffs, waits_for
+from .detours import DetourPolicy, DetourSearch, refuge_path, standoffs, waits_for
 from .maneuver_rule import ManeuverRule
 from .vehicle import Vehicle
 
@@ -40,7 +40,7 @@ class Coordinator(ManeuverRule):
         self.cells, self.config, self.policy = cells, config, policy
         self.vehicles = vehicles
         self.arrive = arrive
-        self.dp = DetourPlanner(cells)
+        self.dp = DetourSearch(cells)
         self.lookahead = max(config.horizon_steps,
                              int(round(config.follower_lookahead_m / config.cell_length_m))) + 1
         self._balls = cells.balls(config.min_separation_cells - 1)

@@ -146,7 +146,7 @@ class DetourPolicy:
         return 1.0 + self.wait_gain * min(waited_steps, self.wait_cap) + self.tie_break * rank
 
 
-class DetourPlanner:
+class DetourSearch:
     """Cell-level shortest paths to goals and alternative paths around blocked cells.
 
     Per goal cell one shortest-path tree over the directed one-cell moves (cached), so the
@@ -353,7 +353,7 @@ def standoffs(blocker: np.ndarray, priority: np.ndarray, parked: np.ndarray,
     return out
 
 
-def refuge_path(planner: DetourPlanner, c: CellId, avoid: np.ndarray, impassable: np.ndarray,
+def refuge_path(planner: DetourSearch, c: CellId, avoid: np.ndarray, impassable: np.ndarray,
                 ok=None, max_depth: int = 200, max_checks: int = 64
                 ) -> tuple[CellId, ...] | None:
     """Shortest path from ``c`` to the nearest cell not in ``avoid`` (bool mask), moving only

@@ -8,7 +8,7 @@ from ..core.types import PlanningConfig
 from ..solvers.registry import backend_names, get_backend
 from .conventional import ConventionalController
 from .fleet import FleetManager
-from .planner import PlannerOptions, RecedingHorizonPlanner
+from .optimising import OptimisingController, SolveOptions
 
 
 def controller_names() -> list[str]:
@@ -37,8 +37,8 @@ def make_controller(name: str, plant: Plant, cells: CellGraph, config: PlanningC
                          f"{exc}; give an option to one backend only as NAME.key=value "
                          "(e.g. qpu.mock=true)") from None
     backup_backend = get_backend(backup) if backup and backup != name else None
-    return RecedingHorizonPlanner(cells, config, backend, backup_backend,
-                                  PlannerOptions(time_limit_s=time_limit_s, seed=seed))
+    return OptimisingController(cells, config, backend, backup_backend,
+                                  SolveOptions(time_limit_s=time_limit_s, seed=seed))
 
 
 def planner_controller(name: str, cfg, plant: Plant, cells: CellGraph):

@@ -60,7 +60,7 @@ class FleetManager:
         cells: the discretised plant.
         config: planning parameters.
         controller: anything with ``plan(FleetSnapshot) -> Plan`` and a ``name`` (a
-            :class:`~.planner.RecedingHorizonPlanner` or the conventional controller).
+            :class:`~.optimising.OptimisingController` or the conventional controller).
         agv_ids: the fleet, in snapshot order.
         routes: route database (shared between hosts that have one).
         detours: the coordination rules' policy; None turns them off (the paper's model:

@@ -4,9 +4,10 @@ Nodes (console scripts): ``planner``, ``mock_agv``, ``task_dispatcher``, ``sim_c
 ``fleet_monitor``; ``agv-fleet-demo`` starts them all as separate processes.
 
 Only the ``*_node`` modules, :mod:`.qos`, :mod:`.convert` and :mod:`._node` import rclpy or
-message packages. The node logic (pose to cell, staleness, snapshots, commands, mock AGV
-motion, dispatching, lockstep clock, safety monitor) lives in plain classes in the
-``*_logic`` modules and :mod:`.config`, unit-tested without DDS.
+message packages. The node logic lives in plain classes, unit-tested without DDS:
+:mod:`.mock_vehicle` (mock AGV motion), :mod:`.lockstep` (the lockstep clock),
+:mod:`.task_feeds` (the dispatcher's tasks), :mod:`.fleet_observer` (the independent safety
+monitor) and :mod:`.config` (every node's parameters).
 
 Command protocol: a RouteCommand says "be at waypoint k's cell at its stamp"; an AGV follows
 its newest valid command and stops where it is when the command expires

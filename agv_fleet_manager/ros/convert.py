@@ -8,7 +8,7 @@ from agv_fleet_msgs.msg import AgvState, PlannerStatus, RouteCommand, Task, Time
 from builtin_interfaces.msg import Duration, Time
 
 from ..control.messages import CommandSpec, StateReport, TaskSpec, WaypointSpec
-from .agv_logic import AgvStateSpec
+from .mock_vehicle import AgvStateSpec
 
 
 def time_to_s(t) -> float:

@@ -1,7 +1,7 @@
 """The ``mock_agv`` node: one or several simulated AGVs (parameter ``agv_ids``) that follow
 their latest RouteCommand on the plant graph and publish their AgvState at
 ``publish_rate_hz`` (node clock: plant time under ``use_sim_time``). Logic:
-:class:`agv_fleet_manager.ros.agv_logic.MockAgv`.
+:class:`agv_fleet_manager.ros.mock_vehicle.MockAgv`.
 
 Subscribes ``/agv/<id>/route_command``; publishes ``/agv/<id>/state`` (also right after each
 command, so the planner sees the effect at once). Start positions: ``start_nodes`` or the
@@ -26,8 +26,8 @@ from rclpy.node import Node
 from ..core.cells import CellGraph
 from ..core.plant import load_plant
 from . import _node, convert, qos
-from .agv_logic import MockAgv
 from .config import MOCK_AGV_PARAMS, mock_agv_config_from_params, resolve_plant_file
+from .mock_vehicle import MockAgv
 
 
 class MockAgvNode(Node):

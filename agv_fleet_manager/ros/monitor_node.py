@@ -1,7 +1,7 @@
 """The ``fleet_monitor`` node: watches the fleet independently and speaks JSON lines.
 
 It subscribes to every AGV's state and route commands, the planner's status and
-/diagnostics, feeds :class:`agv_fleet_manager.ros.monitor_logic.FleetObserver` (safety
+/diagnostics, feeds :class:`agv_fleet_manager.ros.fleet_observer.FleetObserver` (safety
 distance, collisions, working rate, waiting per cell) and prints one JSON object per line on
 stdout: ``ready``, ``status``, ``command``, ``diagnostics``, ``state`` (if ``emit_states``),
 ``param_result``, ``watching`` (once it has a state from every AGV), ``tasks`` (with
@@ -11,7 +11,7 @@ of them), ``report`` (with ``final: true`` at the end of ``duration_s``, or with
 command, or with ``watch_commands`` false, which drops the command subscriptions, at the
 first cycle that planned every AGV). With ``goals`` the reports carry each AGV's arrival for
 good at its goal, sum of costs and makespan
-(:meth:`~agv_fleet_manager.ros.monitor_logic.FleetObserver.goal_report`).
+(:meth:`~agv_fleet_manager.ros.fleet_observer.FleetObserver.goal_report`).
 
 It also reads JSON commands on stdin (for tests and scripts):
 ``{"cmd": "set_param", "node": "/planner", "name": "solver", "value": "highs"}``,
@@ -43,8 +43,8 @@ from ..core.cells import CellGraph
 from ..core.plant import load_plant
 from . import _node, convert, qos
 from .config import MONITOR_PARAMS, monitor_config_from_params, resolve_plant_file
-from .dispatch_logic import goal_node
-from .monitor_logic import FleetObserver
+from .fleet_observer import FleetObserver
+from .task_feeds import goal_node
 
 
 def _clean(v):

@@ -34,7 +34,7 @@ from rclpy.node import Node
 
 from ..control.factory import make_fleet_manager, planner_controller
 from ..control.messages import InputProblem, build_commands, executed_working_rate
-from ..control.planner import RecedingHorizonPlanner
+from ..control.optimising import OptimisingController
 from ..core.cells import CellGraph
 from ..core.plant import load_plant
 from ..core.routes import RouteDatabase
@@ -221,7 +221,7 @@ class PlannerNode(Node):
 
     def _switch(self, current, new: PlannerNodeConfig):
         """The controller for ``new`` (runs on the cycle thread, before the next solve)."""
-        if (isinstance(current, RecedingHorizonPlanner) and new.solver != "conventional"
+        if (isinstance(current, OptimisingController) and new.solver != "conventional"
                 and self._factory == self._make_controller):
             # same planner, new backend: it keeps its previous plan for its own fallback
             current.set_backend(get_backend(new.solver, **new.solver_options(new.solver)))

@@ -5,7 +5,7 @@ and, every ``sync_period_s``, the planner has published that cycle's status: fas
 time when the nodes keep up (optionally capped by ``max_real_time_factor``), never ahead of
 them. This is a simulation device, honest about it: a plant runs on wall time. With
 ``sync_commands`` a cycle also waits until every AGV has its route command: a state after
-it (see :mod:`agv_fleet_manager.ros.clock_logic`, the logic). The node itself runs on wall time.
+it (see :mod:`agv_fleet_manager.ros.lockstep`, the logic). The node itself runs on wall time.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from rosgraph_msgs.msg import Clock
 
 from ..core.plant import load_plant
 from . import _node, convert, qos
-from .clock_logic import LockstepClock, PendingAgvs, commanded_agvs
 from .config import CLOCK_PARAMS, clock_config_from_params, resolve_plant_file
+from .lockstep import LockstepClock, PendingAgvs, commanded_agvs
 
 
 class SimClockNode(Node):

@@ -12,7 +12,7 @@ a 5700-node grid: a path search). So they go out in two rounds, the second (four
 fast: a task the planner has already costs it nothing) for what the first lost; and a task is
 sent again whenever a planner status shows that the planner planned its AGV with another
 task or none (a restarted planner, a lost sample).
-Logic: :mod:`agv_fleet_manager.ros.dispatch_logic`.
+Logic: :mod:`agv_fleet_manager.ros.task_feeds`.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from rclpy.node import Node
 from ..core.plant import load_plant
 from . import _node, convert, qos
 from .config import DISPATCHER_PARAMS, dispatcher_config_from_params, resolve_plant_file
-from .dispatch_logic import OneShotTasks, RandomStationTasks, loop_tasks
+from .task_feeds import OneShotTasks, RandomStationTasks, loop_tasks
 
 BATCH = 5  # tasks sent together (the topic's history keeps 100)
 RESEND_AFTER_S = 2.0  # wall s before the same AGV's task is sent again

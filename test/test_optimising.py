@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from agv_fleet_manager.control.cycle import PlanningCycle
-from agv_fleet_manager.control.planner import PlannerOptions, RecedingHorizonPlanner
+from agv_fleet_manager.control.optimising import OptimisingController, SolveOptions
 from agv_fleet_manager.core import (
     AgvSnapshot,
     CellGraph,
@@ -74,7 +74,7 @@ def _cycle(cells, config, planner):
 
 
 def test_backup_used_when_backend_unavailable(paper_cells, config):
-    pl = RecedingHorizonPlanner(paper_cells, config, Unavailable(), get_backend("highs"))
+    pl = OptimisingController(paper_cells, config, Unavailable(), get_backend("highs"))
     out = _cycle(paper_cells, config, pl).run_inline(_queue(paper_cells))
     assert out.plan.backend == "highs"
     assert "no API token" in out.fallback
@@ -82,7 +82,7 @@ def test_backup_used_when_backend_unavailable(paper_cells, config):
 
 
 def test_everything_fails_means_hold(paper_cells, config):
-    pl = RecedingHorizonPlanner(paper_cells, config, Unavailable(), None)
+    pl = OptimisingController(paper_cells, config, Unavailable(), None)
     out = _cycle(paper_cells, config, pl).run_inline(_queue(paper_cells))
     assert out.plan.backend == "hold" and out.fallback.startswith("hold in place")
     assert "no API token" in out.fallback
@@ -91,7 +91,7 @@ def test_everything_fails_means_hold(paper_cells, config):
 
 
 def test_validator_rejection_never_published(paper_cells, config):
-    pl = RecedingHorizonPlanner(paper_cells, config, Liar(), None)
+    pl = OptimisingController(paper_cells, config, Liar(), None)
     snap = _queue(paper_cells, n=3, gap=3)
     out = _cycle(paper_cells, config, pl).run_inline(snap)
     assert "validator rejected liar's plan" in out.fallback and out.rejected
@@ -101,7 +101,7 @@ def test_validator_rejection_never_published(paper_cells, config):
 
 def test_previous_remainder_used_after_a_good_plan(paper_cells, config):
     good = get_backend("highs")
-    pl = RecedingHorizonPlanner(paper_cells, config, good, None, PlannerOptions(seed=0))
+    pl = OptimisingController(paper_cells, config, good, None, SolveOptions(seed=0))
     cycle = _cycle(paper_cells, config, pl)
     snap = _queue(paper_cells, n=2, gap=3)  # at the separation: the liar's plan is unsafe
     first = cycle.run_inline(snap)
@@ -126,7 +126,7 @@ def test_previous_remainder_used_after_a_good_plan(paper_cells, config):
 
 
 def test_unsafe_snapshot_means_emergency_hold(paper_cells, config):
-    pl = RecedingHorizonPlanner(paper_cells, config, get_backend("highs"), None)
+    pl = OptimisingController(paper_cells, config, get_backend("highs"), None)
     out = _cycle(paper_cells, config, pl).run_inline(_queue(paper_cells, n=3, gap=1))
     assert out.plan.backend == "hold" and out.fallback.startswith("emergency hold")
     assert out.plan.info["emergency"]
@@ -143,8 +143,8 @@ def test_priority_rule_changes_who_goes_first(paper_cells):
     agvs = [AgvSnapshot("solo", tuple(l1[-5:]) + out)]
     agvs += [AgvSnapshot(f"q{k}", tuple(l2[-5 - 3 * k:]) + out) for k in range(3)]
     snap = FleetSnapshot(tuple(agvs))
-    plain = RecedingHorizonPlanner(paper_cells, PlanningConfig(), get_backend("highs"))
-    prio = RecedingHorizonPlanner(paper_cells, PlanningConfig(priority_rule=True),
+    plain = OptimisingController(paper_cells, PlanningConfig(), get_backend("highs"))
+    prio = OptimisingController(paper_cells, PlanningConfig(priority_rule=True),
                                   get_backend("highs"))
     a = _cycle(paper_cells, PlanningConfig(), plain).run_inline(snap)
     b = _cycle(paper_cells, PlanningConfig(priority_rule=True), prio).run_inline(snap)
@@ -162,7 +162,7 @@ def test_gurobi_licence_limit_falls_back_to_backup():
 
         pytest.skip(availability("gurobi").reason)
     p = big_problem(n_agvs=400)
-    pl = RecedingHorizonPlanner(p.cells, p.config, get_backend("gurobi"), get_backend("highs"))
+    pl = OptimisingController(p.cells, p.config, get_backend("gurobi"), get_backend("highs"))
     out = PlanningCycle(pl, p.cells, p.config).run_inline(p.snapshot)
     assert out.validation_ok
     if out.plan.backend == "highs":

@@ -1,9 +1,10 @@
-"""Receding-horizon planner: snapshot in, per-AGV plan out (DESIGN.md §1–2).
+"""The optimising controller (the paper's receding-horizon planner): snapshot in, per-AGV plan
+out (DESIGN.md §1–2). "Planner" alone, in this package, means the ROS node.
 
 Every cycle: build the problem and solve it with the chosen backend (its backup if the
 backend is unavailable or fails). The plan then goes through the cycle
 (:class:`~.cycle.PlanningCycle`), which validates it once and falls back if it must: when
-neither backend finds a feasible assignment the planner raises :class:`~.cycle.NoPlanError`.
+neither backend finds a feasible assignment the controller raises :class:`~.cycle.NoPlanError`.
 A snapshot whose AGVs are already too close (:class:`UnsafeSnapshotError`) gives an
 emergency hold (everyone stays where it is).
 """
@@ -23,7 +24,7 @@ from .cycle import NoPlanError
 
 
 @dataclass(frozen=True)
-class PlannerOptions:
+class SolveOptions:
     """How the planner calls its backend.
 
     Attributes:
@@ -41,7 +42,7 @@ class PlannerOptions:
             raise ValueError(f"seed must be None or an integer >= 0, got {self.seed!r}")
 
 
-class RecedingHorizonPlanner:
+class OptimisingController:
     """The paper's iterate-every-T loop, one :meth:`plan` call per cycle.
 
     Args:
@@ -53,7 +54,7 @@ class RecedingHorizonPlanner:
     """
 
     def __init__(self, cells: CellGraph, config: PlanningConfig, backend: Backend,
-                 backup: Backend | None = None, options: PlannerOptions = PlannerOptions()):
+                 backup: Backend | None = None, options: SolveOptions = SolveOptions()):
         self.cells = cells
         self.config = config
         self.backend = backend
