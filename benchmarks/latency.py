@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from agv_fleet_manager.control.planner import PlannerOptions, RecedingHorizonPlanner
+from agv_fleet_manager.control.optimising import OptimisingController, SolveOptions
 from agv_fleet_manager.core import CellGraph, PlanningConfig, build_problem, load_plant
 from agv_fleet_manager.sim.simulator import Simulator
 from agv_fleet_manager.solvers import availability, get_backend
@@ -37,14 +37,14 @@ class Recorder:
 
 
 def harvest(plant, cells, cfg, duration):
-    rec = Recorder(RecedingHorizonPlanner(cells, cfg, get_backend("highs")))
+    rec = Recorder(OptimisingController(cells, cfg, get_backend("highs")))
     Simulator(plant, cells, cfg, rec).run(duration)
     return rec.snaps
 
 
 def measure(cells, cfg, snaps, name, optima, **options):
     backend = get_backend(name, **options)
-    planner = RecedingHorizonPlanner(cells, cfg, backend, None, PlannerOptions(seed=0))
+    planner = OptimisingController(cells, cfg, backend, None, SolveOptions(seed=0))
     total, solve, hits = [], [], 0
     for snap in snaps:
         plan = planner.plan(snap)
