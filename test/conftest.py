@@ -96,12 +96,13 @@ def random_instance(seed: int, n_agvs: int, cols: int = 3, rows: int = 3, spacin
 # here: `pytest --durations=0`). A slow test of a unit module leaves the unit layer, so that
 # `pytest -m unit` stays fast; a slow test of another layer stays in it and is also `slow`.
 # A name in the tables is a test function (every parametrisation) or one item (`name[id]`).
-LAYERS = ("unit", "logic", "sim", "dds", "bags")
+LAYERS = ("unit", "logic", "sim", "dds", "bags", "mqtt")
 MODULE_LAYERS = {
     "test_annealers.py": ("unit",),
     "test_bags_io.py": ("bags",),
     "test_bags_replay.py": ("bags",),
     "test_benchmarks_quick.py": ("sim",),
+    "test_clearance.py": ("unit",),
     "test_cli.py": ("unit",),
     "test_decompose.py": ("unit",),
     "test_detours.py": ("unit",),
@@ -119,6 +120,8 @@ MODULE_LAYERS = {
     "test_solvers.py": ("unit",),
     "test_structure.py": ("unit",),
     "test_validator.py": ("unit",),
+    "test_vda5050.py": ("unit",),
+    "test_vda5050_mqtt.py": ("mqtt",),
     "test_warehouse.py": ("unit",),
 }
 TEST_LAYERS = {
