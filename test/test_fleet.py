@@ -45,9 +45,12 @@ def _run_exact(plant, cells, starts, goals, policy, cycles):
     return rec.log, sim
 
 
-def _run_reports(plant, cells, starts, goals, policy, cycles):
+def _run_reports(plant, cells, starts, goals, policy, cycles, first_cycle_steps=0):
     """The node's way in: a task per AGV, and a state report per AGV per time step with
-    the position the plan put it at (as mock AGVs report it), then one cycle per period."""
+    the position the plan put it at (as mock AGVs report it), then one cycle per period.
+    ``first_cycle_steps``: time steps of reports (the AGVs standing, tasks known) before the
+    first cycle, as under ROS, where the planner's first timer tick comes a period after
+    the clock starts."""
     rec = Recorder(make_controller("highs", plant, cells, GRID))
     mgr = FleetManager(cells, GRID, rec, list(starts), detours=policy, tasks=OneShot(goals))
     given = OneShot(goals)
@@ -64,7 +67,9 @@ def _run_reports(plant, cells, starts, goals, policy, cycles):
         goal = given.next_goal(a, starts[a])
         mgr.tasks.given.add(a)
         assert mgr.set_task(TaskSpec(f"t-{a}", a, stations=(goal,), loop=False)) is None
-    step = 0
+    for step in range(1, first_cycle_steps + 1):
+        report(step * dt)
+    step = first_cycle_steps
     for cycle in range(cycles):
         t = step * dt
         out = mgr.plan_cycle(t, cycle, stale_after_s=10.0, deadline_s=30.0).outcome
@@ -90,14 +95,19 @@ CASES = {
 }
 
 
+@pytest.mark.parametrize("first_cycle_steps", [0, 1, 48])
 @pytest.mark.parametrize("case", sorted(CASES))
-def test_simulator_and_state_reports_give_the_same_plans(case):
+def test_simulator_and_state_reports_give_the_same_plans(case, first_cycle_steps):
+    """Also when the first cycle comes some steps after the first reports (the planner
+    node's timer): standing still before anyone was told to move is not waiting, and the
+    rules count time from the manager's first cycle, not from the plant clock's zero."""
     make, starts, goals, cycles = CASES[case]
     plant = make()
     cells = CellGraph(plant, GRID.cell_length_m)
-    policy = DetourPolicy()
+    policy = DetourPolicy(rerank_steps=5)  # the tie-break order changes within the run
     exact, sim = _run_exact(plant, cells, starts, goals, policy, cycles)
-    reports, mgr = _run_reports(plant, cells, starts, goals, policy, cycles)
+    reports, mgr = _run_reports(plant, cells, starts, goals, policy, cycles,
+                                first_cycle_steps)
     assert len(exact) == len(reports) == cycles
     for k, ((s1, p1), (s2, p2)) in enumerate(zip(exact, reports)):
         assert s1.agvs == s2.agvs, f"cycle {k}: snapshots differ"
@@ -107,7 +117,8 @@ def test_simulator_and_state_reports_give_the_same_plans(case):
     goal_cell = {a: cells.node_cell[g] for a, g in goals.items()}
     assert {v.agv_id: v.cell for v in sim.agvs} == goal_cell
     assert {v.agv_id: v.cell for v in mgr.vehicles} == goal_cell
-    assert sim.last_arrival == mgr.last_arrival
+    shift = first_cycle_steps * GRID.dt_s
+    assert sim.last_arrival == {a: t - shift for a, t in mgr.last_arrival.items()}
 
 
 def test_state_reports_resolve_a_standoff_that_holds_without_detours():

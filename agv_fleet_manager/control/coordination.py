@@ -46,7 +46,8 @@ class Coordinator(ManeuverRule):
         self._balls = cells.balls(config.min_separation_cells - 1)
         self._offered: list = []
         self._fixed: frozenset[int] = frozenset()
-        self._step = 0
+        self._step = 0  # steps since the first snapshot (the rules do not depend on the
+        self._t0: float | None = None  # plant clock's origin: a manager started late is the same)
         ManeuverRule.__init__(self)
 
     def snapshot(self, cycle: int, time_s: float, fixed: frozenset[int] = frozenset()
@@ -56,7 +57,9 @@ class Coordinator(ManeuverRule):
         indices of vehicles planned as fixed obstacles (stale or bad data; the host makes
         their entries), which the rules leave alone."""
         self._fixed = fixed
-        self._step = int(round(time_s / self.config.dt_s))
+        if self._t0 is None:
+            self._t0 = time_s
+        self._step = int(round((time_s - self._t0) / self.config.dt_s))
         occ = np.zeros(self.cells.num_cells, dtype=bool)
         occ[[a.cell for a in self.vehicles]] = True
         # Cells of AGVs that stand still (parked, waiting): what a re-route goes around.

@@ -87,6 +87,7 @@ class FleetManager:
         self.by_id = {v.agv_id: i for i, v in enumerate(self.vehicles)}
         self.tasks = tasks
         self.tasks_done = 0
+        self._first_cycle_s: float | None = None  # reports: the first complete snapshot
         self.arrivals: dict[str, float] = {}  # first time each AGV parked for good
         self.last_arrival: dict[str, float] = {}  # latest time each came to rest at its goal
         self.lookahead = self.tracker.lookahead
@@ -188,7 +189,11 @@ class FleetManager:
             before = (v.cell, v.stamp_s) if v is not None else None
             p = self.tracker.update_state(r, topic_agv)
             if p is None and v is not None and v.stamp_s == r.stamp_s and before[0] is not None:
-                steps = int(round((r.stamp_s - before[1]) / self.config.dt_s))
+                # standing still before the first cycle is not waiting: no one was told to go
+                since = before[1] if self._first_cycle_s is None else max(before[1],
+                                                                          self._first_cycle_s)
+                steps = int(round((r.stamp_s - since) / self.config.dt_s)) \
+                    if self._first_cycle_s is not None else 0
                 if v.cell != before[0]:
                     v.still_steps = 0
                 elif v.has_task and steps > 0:
@@ -216,6 +221,8 @@ class FleetManager:
         base = self.tracker.snapshot(now_s, cycle, stale_after_s)
         if base.missing:
             return base
+        if self._first_cycle_s is None:
+            self._first_cycle_s = now_s
         if self.coordinator is None:
             return replace(base, snapshot=self._blocks(base.snapshot))
         with self.tracker.lock:
