@@ -16,10 +16,19 @@ from typing import Any
 import networkx as nx
 
 from .movingai import load_movingai_map, movingai_node
-from .plant_model import FleetEntry, NodeId, Plant, PlantFileError, PlantParams, Route
+from .plant_model import (
+    FleetEntry,
+    Footprint,
+    NodeId,
+    Plant,
+    PlantFileError,
+    PlantParams,
+    Route,
+    required_centre_distance,
+)
 
-__all__ = ["FleetEntry", "NodeId", "Plant", "PlantFileError", "PlantParams", "Route",
-           "load_movingai_map", "load_plant", "movingai_node", "plant_from_dict"]
+__all__ = ["FleetEntry", "Footprint", "NodeId", "Plant", "PlantFileError", "PlantParams",
+           "Route", "load_movingai_map", "load_plant", "movingai_node", "plant_from_dict"]
 
 
 def _num(source: str, where: str, value: Any) -> float:
@@ -51,7 +60,8 @@ def _mapping(source: str, where: str, value: Any) -> Mapping:
 
 
 _TOP_KEYS = {"name", "description", "nodes", "lanes", "stations", "routes", "fleet", "params"}
-_PARAM_KEYS = ("speed_mps", "safety_distance_m", "agv_length_m")
+_PARAM_KEYS = ("speed_mps", "safety_distance_m", "agv_length_m", "agv_width_m")
+_FLEET_KEYS = {"id", "route", "start", "agv_length_m", "agv_width_m"}
 
 
 def plant_from_dict(data: Any, source: str = "<memory>") -> Plant:
@@ -84,6 +94,7 @@ def plant_from_dict(data: Any, source: str = "<memory>") -> Plant:
         source=source,
     )
     _check_no_hidden_crossings(plant)
+    _check_fleet_can_be_safe(plant)
     return plant
 
 
@@ -215,6 +226,10 @@ def _fleet(source: str, items: Any, routes: Mapping[str, Route]) -> tuple[FleetE
     for i, fe in enumerate(_list(source, "fleet", items, required=False)):
         where = f"fleet[{i}]"
         fe = _mapping(source, where, fe)
+        extra = set(fe) - _FLEET_KEYS
+        if extra:
+            raise PlantFileError(source, where,
+                                 f"unknown key(s) {sorted(extra)}; known: {sorted(_FLEET_KEYS)}")
         aid = _ident(source, f"{where}.id", fe.get("id"))
         if aid in seen_agv:
             raise PlantFileError(source, f"{where}.id", f"duplicate AGV id {aid!r}")
@@ -229,7 +244,13 @@ def _fleet(source: str, items: Any, routes: Mapping[str, Route]) -> tuple[FleetE
             raise PlantFileError(
                 source, f"{where}.start", f"node {start!r} is not on route {rid!r}"
             )
-        fleet.append(FleetEntry(aid, rid, start))
+        size = {}
+        for key in ("agv_length_m", "agv_width_m"):
+            if key in fe:
+                size[key] = _num(source, f"{where}.{key}", fe[key])
+                if size[key] <= 0:
+                    raise PlantFileError(source, f"{where}.{key}", f"must be > 0, got {fe[key]}")
+        fleet.append(FleetEntry(aid, rid, start, **size))
     return tuple(fleet)
 
 
@@ -316,6 +337,56 @@ def _check_no_hidden_crossings(plant: Plant) -> None:
                         f"lanes {lanes[a][0]!r}-{lanes[a][1]!r} and {lanes[b][0]!r}-"
                         f"{lanes[b][1]!r} cross without a shared node; add an intersection node",
                     )
+
+
+def _check_fleet_can_be_safe(plant: Plant) -> None:
+    """Refuse a fleet that cannot be safe as written: a safety distance below what the bodies
+    need (:func:`~.plant_model.required_centre_distance`, for the two largest bodies, the
+    ``params`` body counted twice since AGVs outside the fleet section have it), two AGVs
+    on one start node, or two starts closer than the safety distance in the plane."""
+    src, d = plant.source, plant.params.safety_distance_m
+    bodies = [("params.agv_length_m", plant.params.footprint)] * 2 + [
+        (f"fleet[{i}].agv_length_m", plant.footprint(fe.agv_id))
+        for i, fe in enumerate(plant.fleet)
+        if fe.agv_length_m is not None or fe.agv_width_m is not None]
+    bodies.sort(key=lambda b: -b[1].diagonal_m)
+    (where_a, a), (_, b) = bodies[0], bodies[1]
+    need = required_centre_distance(a, b)
+    if d < need - 1e-9:
+        raise PlantFileError(
+            src, "params.safety_distance_m",
+            f"{d} m is below the {need:.3f} m between centres that the bodies need: "
+            f"{_size(a)} and {_size(b)} bodies (from {where_a}) can touch at a centre "
+            f"distance under half the sum of their diagonals ({a.diagonal_m:.3f} m, "
+            f"{b.diagonal_m:.3f} m) when they turn towards each other; raise "
+            f"safety_distance_m to at least {need:.3f} m or make the AGVs smaller")
+    first: dict[NodeId, int] = {}
+    for i, fe in enumerate(plant.fleet):
+        if fe.start in first:
+            j = first[fe.start]
+            raise PlantFileError(
+                src, f"fleet[{i}].start",
+                f"AGV {fe.agv_id!r} starts on node {fe.start!r}, the start of AGV "
+                f"{plant.fleet[j].agv_id!r} (fleet[{j}]); give each AGV its own start node")
+        first[fe.start] = i
+    if len(plant.fleet) < 2:
+        return
+    from scipy.spatial import cKDTree
+
+    pts = [plant.xy(fe.start) for fe in plant.fleet]
+    for j, i in sorted(cKDTree(pts).query_pairs(d)):  # j < i
+        gap = math.dist(pts[i], pts[j])
+        if gap < d - 1e-9:
+            a, b = plant.fleet[j], plant.fleet[i]
+            raise PlantFileError(
+                src, f"fleet[{i}].start",
+                f"AGV {b.agv_id!r} starts on node {b.start!r}, {gap:.3f} m in the plane from "
+                f"the start {a.start!r} of AGV {a.agv_id!r} (fleet[{j}]), below the safety "
+                f"distance of {d} m between centres; start it elsewhere")
+
+
+def _size(f: Footprint) -> str:
+    return f"{f.length_m:g} x {f.width_m:g} m"
 
 
 def load_plant(path: str | Path) -> Plant:
