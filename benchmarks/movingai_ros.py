@@ -9,7 +9,7 @@ The same map, scenario, agents, seed, backend and planning settings run twice:
    ``fleet_monitor`` (the independent check: collisions, arrivals) and the lockstep
    ``sim_clock`` (steps of ``--step`` s, waiting at every cycle for the planner and for every
    AGV to have its command), separate processes over loopback DDS on a private domain
-   (:func:`agv_fleet_manager.ros.demo.run_one_shot`).
+   (:func:`agv_fleet_manager.ros.one_shot.run_one_shot`).
 
 and prints both side by side: success (AGVs at their goal at the end), sum of costs and
 makespan (time steps; an AGV's cost is the last time it came to rest at its goal, in the ROS
@@ -24,7 +24,7 @@ costs (ROS / in-process). Measures and prints; never fails on a result.
 
 A MovingAI ``.map`` carries neither stations nor vehicle parameters, which tasks and the nodes
 need: the ROS run loads a plant YAML written from the map into a temporary folder
-(:func:`agv_fleet_manager.ros.demo.write_grid_plant`: the same graph, speed 1 m/s, safety
+(:func:`agv_fleet_manager.ros.one_shot.write_grid_plant`: the same graph, speed 1 m/s, safety
 distance 1 m, AGV length 0.5 m, a station at each goal). The MovingAI files are data from
 elsewhere: pass their paths, never copy them into the repository.
 """
@@ -44,7 +44,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from agv_fleet_manager.control.params import PLANNER_PARAMS, planner_settings  # noqa: E402
-from agv_fleet_manager.ros import demo  # noqa: E402
+from agv_fleet_manager.ros import one_shot  # noqa: E402
 from agv_fleet_manager.sim.scenarios import load_scen  # noqa: E402
 from benchmarks import movingai  # noqa: E402
 from benchmarks.common import machine  # noqa: E402
@@ -100,9 +100,9 @@ def run_ros(a, progress: bool) -> dict:
                   f"wall {time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)
 
     with tempfile.TemporaryDirectory(prefix="movingai_ros_") as tmp:
-        plant = demo.write_grid_plant(a.map, Path(tmp) / "plant.yaml", sorted(set(
+        plant = one_shot.write_grid_plant(a.map, Path(tmp) / "plant.yaml", sorted(set(
             goals.values())))
-        r = demo.run_one_shot(
+        r = one_shot.run_one_shot(
             plant=str(plant), starts=starts, goals=goals, solver=a.backend, seed=a.seed,
             step_s=a.step, period_s=float(a.period), agvs_per_process=a.agvs_per_process,
             max_time_s=a.max_time, timeout_s=a.timeout, log_dir=a.log_dir,

@@ -21,8 +21,8 @@ from collections import defaultdict
 
 import pytest
 
-from agv_fleet_manager.ros import demo
 from agv_fleet_manager.ros import env as ros_env
+from agv_fleet_manager.ros import one_shot, processes
 
 from .conftest import PAPER, ROOT
 
@@ -47,7 +47,7 @@ class Monitor:
 
     def __init__(self, proc, fleet):
         self.proc, self.fleet = proc, fleet
-        self.lines = demo.JsonLines(proc.popen.stdout)
+        self.lines = processes.JsonLines(proc.popen.stdout)
         self.states = defaultdict(list)
         self.commands = defaultdict(list)
         self.statuses: list[dict] = []
@@ -76,7 +76,7 @@ class Monitor:
             pytest.fail(f"the monitor could not do {ev['line']}: {ev['error']}")
 
     def logs(self) -> str:
-        return "\n".join(f"--- {p.name} (rc {p.popen.poll()}):\n{demo.log_tail(p.log, 8)}"
+        return "\n".join(f"--- {p.name} (rc {p.popen.poll()}):\n{processes.log_tail(p.log, 8)}"
                          for p in self.fleet.procs)
 
     def wait(self, pred, timeout_s: float, what: str) -> None:
@@ -113,16 +113,16 @@ class Monitor:
 
 @pytest.fixture(scope="module")
 def fleet(child_env, tmp_path_factory):
-    f = demo.Fleet(log_dir=tmp_path_factory.mktemp("ros_nodes"))
+    f = processes.Fleet(log_dir=tmp_path_factory.mktemp("ros_nodes"))
     try:
-        mon = demo.start_nodes(f, child_env, plant=str(PAPER), agv_ids=IDS, solver="sa",
+        mon = processes.start_nodes(f, child_env, plant=str(PAPER), agv_ids=IDS, solver="sa",
                                duration_s=0.0, agvs_per_process=4, seed=0,
                                planner_params={"command_validity_s": VALIDITY_S},
                                emit_states=False)
         m = Monitor(mon, f)
         m.wait(lambda: m.watching, STARTUP_S, "the monitor to see every AGV")
-        n_sim = len(demo.agv_groups(IDS, 4)) + 3
-        demo.start_clock(f, child_env, plant=str(PAPER), n_sim_nodes=n_sim, step_s=0.5,
+        n_sim = len(processes.agv_groups(IDS, 4)) + 3
+        processes.start_clock(f, child_env, plant=str(PAPER), n_sim_nodes=n_sim, step_s=0.5,
                          clock_params={"wait_timeout_s": 1.0, "plan_wait_timeout_s": 3.0})
         yield m
     finally:
@@ -306,8 +306,8 @@ def test_one_shot_on_a_grid_map_brings_every_agv_to_its_goal(child_env, tmp_path
     ids = [f"a{k:04d}" for k in range(len(GRID_PAIRS))]
     starts = {a: s for a, (s, _) in zip(ids, GRID_PAIRS)}
     goals = {a: g for a, (_, g) in zip(ids, GRID_PAIRS)}
-    plant = demo.write_grid_plant(grid, tmp_path / "grid_plant.yaml", list(goals.values()))
-    r = demo.run_one_shot(
+    plant = one_shot.write_grid_plant(grid, tmp_path / "grid_plant.yaml", list(goals.values()))
+    r = one_shot.run_one_shot(
         plant=str(plant), starts=starts, goals=goals, solver="greedy", agvs_per_process=3,
         max_time_s=100.0, timeout_s=150.0, log_dir=str(tmp_path / "logs"),
         domain_id=None,  # a free one: not the module fleet's, nor another run's

@@ -710,7 +710,7 @@ TINY_PAIRS = [("0,0", "7,4"), ("7,4", "0,0"), ("0,4", "7,0"), ("7,0", "0,4"), ("
 
 def tiny_grid(tmp_path):
     """(map path, scen path, plant YAML path) of TINY_MAP with a station at every goal."""
-    from agv_fleet_manager.ros.demo import write_grid_plant
+    from agv_fleet_manager.ros.one_shot import write_grid_plant
 
     m = tmp_path / "tiny.map"
     m.write_text(TINY_MAP)
@@ -782,14 +782,14 @@ def test_grid_plant_file_is_the_map_with_movingai_parameters_and_goal_stations(t
     assert (b.params.speed_mps, b.params.safety_distance_m, b.params.agv_length_m) == (
         1.0, 1.0, 0.5)
     assert b.stations == {g: g for _, g in TINY_PAIRS}
-    from agv_fleet_manager.ros.demo import write_grid_plant
+    from agv_fleet_manager.ros.one_shot import write_grid_plant
 
     with pytest.raises(ValueError, match="not free cells"):
         write_grid_plant(m, tmp_path / "x.yaml", ["1,1"])  # an obstacle
 
 
 def test_ros_params_keep_ids_with_commas_one_string():
-    from agv_fleet_manager.ros.demo import ros_params
+    from agv_fleet_manager.ros.processes import ros_params
 
     assert ros_params(goals=["a=1,2", "it's"], n=3, on=True) == [
         "-p", "goals:=['a=1,2','it''s']", "-p", "n:=3", "-p", "on:=true"]

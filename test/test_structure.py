@@ -27,8 +27,10 @@ LAYERS: dict[str, frozenset[str]] = {
     "control": frozenset({"core", "solvers", "control"}),
     "sim": frozenset({"core", "solvers", "control", "sim"}),
     "bags": frozenset({"core", "solvers", "control", "bags"}),
-    "ros": frozenset({"core", "solvers", "control", "sim", "bags", "ros"}),
-    "cli": frozenset({"core", "solvers", "control", "sim", "bags", "ros", "cli"}),
+    # VDA 5050 (MQTT, JSON): the protocol, orders from plans, the mock VDA 5050 vehicle
+    "vda5050": frozenset({"core", "solvers", "control", "vda5050"}),
+    "ros": frozenset({"core", "solvers", "control", "sim", "bags", "vda5050", "ros"}),
+    "cli": frozenset({"core", "solvers", "control", "sim", "bags", "vda5050", "ros", "cli"}),
 }
 #: the layers that may import ROS client libraries and message packages
 ROS_LAYERS = frozenset({"ros"})

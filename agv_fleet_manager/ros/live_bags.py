@@ -30,8 +30,8 @@ from ..bags.replay import (
 )
 from ..control.messages import CommandSpec, WaypointSpec
 from ..core.plant import load_plant
-from . import demo
 from . import env as ros_env
+from . import processes
 from .config import resolve_plant_file
 
 
@@ -60,9 +60,9 @@ def record_demo(bag: str | Path, *, plant: str = "paper", solver: str = "sa",
     """
     bag, plant_path, pl, agv_ids, kill_agv = _record_inputs(bag, plant, storage, kill_agv,
                                                             kill_agv_at_s)
-    env, logs = demo.prepare_run(domain_id, log_dir, "agv_fleet_record_")
-    fleet = demo.Fleet(log_dir=logs)
-    sim = demo.ros_params(use_sim_time=True, plant_file=str(plant_path))
+    env, logs = processes.prepare_run(domain_id, log_dir, "agv_fleet_record_")
+    fleet = processes.Fleet(log_dir=logs)
+    sim = processes.ros_params(use_sim_time=True, plant_file=str(plant_path))
     meta = _planner_meta(solver, seed)
     meta_file = logs / "bag_meta.json"
     meta_file.write_text(json.dumps(meta))
@@ -70,20 +70,20 @@ def record_demo(bag: str | Path, *, plant: str = "paper", solver: str = "sa",
     t_wall = time.monotonic()
     try:
         fleet.start("bag_recorder", ros_env.node_command(
-            "recorder_node", *sim, *demo.ros_params(
+            "recorder_node", *sim, *processes.ros_params(
                 bag_path=str(bag), storage=storage, meta_file=str(meta_file))), env)
-        mon = demo.start_nodes(fleet, env, plant=str(plant_path), agv_ids=agv_ids,
+        mon = processes.start_nodes(fleet, env, plant=str(plant_path), agv_ids=agv_ids,
                                solver=solver, duration_s=duration_s, agvs_per_process=1,
                                seed=seed)
-        lines = demo.JsonLines(mon.popen.stdout)
-        demo.wait_event(lines, fleet, lambda e: e.get("event") == "watching", timeout_s,
+        lines = processes.JsonLines(mon.popen.stdout)
+        processes.wait_event(lines, fleet, lambda e: e.get("event") == "watching", timeout_s,
                         "the monitor to see every AGV")
         n_sim = len(agv_ids) + 4  # + planner, dispatcher, monitor, recorder
-        demo.start_clock(fleet, env, plant=str(plant_path), n_sim_nodes=n_sim, step_s=step_s)
+        processes.start_clock(fleet, env, plant=str(plant_path), n_sim_nodes=n_sim, step_s=step_s)
         on_event = _fault_injector(fleet, env, sim, solver=solver, seed=seed,
                                    kill_agv=kill_agv, kill_agv_at_s=kill_agv_at_s,
                                    restart_planner_at_s=restart_planner_at_s, events=events)
-        report = demo.wait_event(lines, fleet, lambda e: (e.get("event") == "report"
+        report = processes.wait_event(lines, fleet, lambda e: (e.get("event") == "report"
                                  and e.get("final")) or (e.get("event") == "status"
                                  and e.get("t", 0) >= duration_s + 3.0), timeout_s,
                                  "the final report",
@@ -122,7 +122,7 @@ def _record_inputs(bag: str | Path, plant: str, storage: str, kill_agv: str | No
     return bag, plant_path, pl, agv_ids, kill_agv
 
 
-def _fault_injector(fleet: demo.Fleet, env: dict, sim: list[str], *, solver: str, seed: int,
+def _fault_injector(fleet: processes.Fleet, env: dict, sim: list[str], *, solver: str, seed: int,
                     kill_agv: str | None, kill_agv_at_s: float | None,
                     restart_planner_at_s: float | None, events: list[dict]):
     """The monitor-event callback of :func:`record_demo` that injects its faults once the
@@ -149,8 +149,8 @@ def _fault_injector(fleet: demo.Fleet, env: dict, sim: list[str], *, solver: str
                 p.popen.wait(timeout=10)
                 fleet.procs.remove(p)
                 fleet.start("planner", ros_env.node_command(
-                    "planner_node", *demo.params_file_args("planner"), *sim,
-                    *demo.ros_params(solver=solver, seed=seed)), env)
+                    "planner_node", *processes.params_file_args("planner"), *sim,
+                    *processes.ros_params(solver=solver, seed=seed)), env)
             events.append({"what": what, "plant_t": ev["t"]})
 
     return on_event
@@ -172,7 +172,7 @@ def replay_live(bag: str | Path, plant: str | None = None, *, domain_id: int | N
     t_wall = time.perf_counter()
     data, params, cfg, cells = recorded_planner(bag, plant)
     pl = data.plant
-    env, logs = demo.prepare_run(domain_id, log_dir, "agv_fleet_replay_")
+    env, logs = processes.prepare_run(domain_id, log_dir, "agv_fleet_replay_")
     pfile = logs / "planner_params.yaml"
     pfile.write_text(yaml.safe_dump({"planner": {"ros__parameters": {
         **{k: v for k, v in params.items() if v is not None and v != []},
@@ -181,15 +181,15 @@ def replay_live(bag: str | Path, plant: str | None = None, *, domain_id: int | N
     skipped: list[str] = []
     deadline = time.monotonic() + timeout_s
     for ep in data.epochs:
-        fleet = demo.Fleet(log_dir=logs)
+        fleet = processes.Fleet(log_dir=logs)
         try:
             fleet.start(f"planner_{ep.index}", ros_env.node_command(
                 "planner_node", "--params-file", str(pfile)), env)
             drv = fleet.start(f"replay_driver_{ep.index}", ros_env.node_command(
-                "replay_driver_node", *demo.ros_params(
+                "replay_driver_node", *processes.ros_params(
                     bag_path=str(Path(bag).resolve()), plant_file=str(data.plant_path),
                     epoch=ep.index)), env, pipe=True)
-            lines = demo.JsonLines(drv.popen.stdout)
+            lines = processes.JsonLines(drv.popen.stdout)
             for ev in _cycle_events(lines, fleet, deadline, bag, ep.index, timeout_s, logs):
                 res = _live_cycle(ev, ep, cells, cfg)
                 if isinstance(res, str):
@@ -204,7 +204,7 @@ def replay_live(bag: str | Path, plant: str | None = None, *, domain_id: int | N
                         time.perf_counter() - t_wall, skipped)
 
 
-def _cycle_events(lines: demo.JsonLines, fleet: demo.Fleet, deadline: float,
+def _cycle_events(lines: processes.JsonLines, fleet: processes.Fleet, deadline: float,
                   bag: str | Path, epoch: int, timeout_s: float, logs: Path):
     """The replay driver's ``cycle`` events of one epoch, until its ``done`` event.
 
@@ -220,7 +220,7 @@ def _cycle_events(lines: demo.JsonLines, fleet: demo.Fleet, deadline: float,
             raise RuntimeError(f"live replay of {bag} took longer than {timeout_s} s"
                                f" (logs in {logs})") from None
         if ev is None:
-            dead = [f"{p.name} (exit {p.popen.poll()}): {demo.log_tail(p.log, 5)}"
+            dead = [f"{p.name} (exit {p.popen.poll()}): {processes.log_tail(p.log, 5)}"
                     for p in fleet.dead()]
             raise RuntimeError(f"the replay driver ended without finishing epoch "
                                f"{epoch}; {dead or 'no process died'} (logs in "
