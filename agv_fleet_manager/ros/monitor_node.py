@@ -242,56 +242,65 @@ class FleetMonitorNode(Node):
             self.report(final=True)
             rclpy.try_shutdown()
         elif kind == "publish_state":
-            topic = c["topic"]
-            pub = self._state_pubs.get(topic)
-            if pub is None:
-                pub = self._state_pubs[topic] = self.create_publisher(
-                    AgvState, topic, qos.state_writer_qos())
-            # A new writer must be matched by every reader in the graph first, or a volatile
-            # reader (the planner's) never sees the sample.
-            want = int(c.get("min_subscribers", 1))
-            deadline = time.monotonic() + float(c.get("match_timeout_s", 10.0))
-            while time.monotonic() < deadline and pub.get_subscription_count() < max(
-                    want, self.count_subscribers(topic)):
-                self._idle.wait(0.05)  # this stdin thread only; bounded by the deadline
-            m = AgvState()
-            # Stamp: the newest instant seen (our own /clock may lag the fleet's states; an
-            # older stamp would be dropped by the planner as out of order).
-            with self._lock:
-                newest = max(self._latest.values(), default=0.0)
-            now = max(self.get_clock().now().nanoseconds * 1e-9, newest)
-            m.header.stamp = convert.s_to_time(float(c.get("stamp", now)))
-            m.header.frame_id = "map"
-            m.agv_id = c.get("agv_id", "")
-            m.pose.position.x = float(c.get("x", 0.0))
-            m.pose.position.y = float(c.get("y", 0.0))
-            m.pose.orientation.w = 1.0
-            m.speed_mps = float(c.get("speed_mps", 0.0))
-            pub.publish(m)
-            self.emit({"event": "published", "topic": topic})
+            self._publish_state(c)
         elif kind == "set_param":
-            node = c.get("node", "/planner")
-            cli = self._param_clients.get(node)
-            if cli is None:
-                cli = self._param_clients[node] = self.create_client(SetParameters,
-                                                               f"{node}/set_parameters")
-            if not cli.wait_for_service(timeout_sec=5.0):
-                self.emit({"event": "param_result", "name": c["name"], "successful": False,
-                           "reason": f"no parameter service on {node}"})
-                return
-            req = SetParameters.Request()
-            req.parameters = [Parameter(c["name"], value=c["value"]).to_parameter_msg()]
-            fut = cli.call_async(req)
-
-            def done(f, name=c["name"], value=c["value"]):
-                r = f.result().results[0]
-                self.emit({"event": "param_result", "name": name, "value": value,
-                           "successful": r.successful, "reason": r.reason})
-
-            fut.add_done_callback(done)
+            self._set_param(c)
         else:
             raise ValueError(f"unknown cmd {kind!r}; use set_param, publish_state, "
                              "emit_states, report, quit")
+
+    def _publish_state(self, c: dict) -> None:
+        """Inject an AgvState (tests): on ``c['topic']``, once its readers have matched."""
+        topic = c["topic"]
+        pub = self._state_pubs.get(topic)
+        if pub is None:
+            pub = self._state_pubs[topic] = self.create_publisher(
+                AgvState, topic, qos.state_writer_qos())
+        # A new writer must be matched by every reader in the graph first, or a volatile
+        # reader (the planner's) never sees the sample.
+        want = int(c.get("min_subscribers", 1))
+        deadline = time.monotonic() + float(c.get("match_timeout_s", 10.0))
+        while time.monotonic() < deadline and pub.get_subscription_count() < max(
+                want, self.count_subscribers(topic)):
+            self._idle.wait(0.05)  # this stdin thread only; bounded by the deadline
+        m = AgvState()
+        # Stamp: the newest instant seen (our own /clock may lag the fleet's states; an
+        # older stamp would be dropped by the planner as out of order).
+        with self._lock:
+            newest = max(self._latest.values(), default=0.0)
+        now = max(self.get_clock().now().nanoseconds * 1e-9, newest)
+        m.header.stamp = convert.s_to_time(float(c.get("stamp", now)))
+        m.header.frame_id = "map"
+        m.agv_id = c.get("agv_id", "")
+        m.pose.position.x = float(c.get("x", 0.0))
+        m.pose.position.y = float(c.get("y", 0.0))
+        m.pose.orientation.w = 1.0
+        m.speed_mps = float(c.get("speed_mps", 0.0))
+        pub.publish(m)
+        self.emit({"event": "published", "topic": topic})
+
+    def _set_param(self, c: dict) -> None:
+        """Set a parameter of another node (``c['node']``) through its service; the answer
+        comes as a ``param_result`` event."""
+        node = c.get("node", "/planner")
+        cli = self._param_clients.get(node)
+        if cli is None:
+            cli = self._param_clients[node] = self.create_client(SetParameters,
+                                                           f"{node}/set_parameters")
+        if not cli.wait_for_service(timeout_sec=5.0):
+            self.emit({"event": "param_result", "name": c["name"], "successful": False,
+                       "reason": f"no parameter service on {node}"})
+            return
+        req = SetParameters.Request()
+        req.parameters = [Parameter(c["name"], value=c["value"]).to_parameter_msg()]
+        fut = cli.call_async(req)
+
+        def done(f, name=c["name"], value=c["value"]):
+            r = f.result().results[0]
+            self.emit({"event": "param_result", "name": name, "value": value,
+                       "successful": r.successful, "reason": r.reason})
+
+        fut.add_done_callback(done)
 
 
 def main(args=None) -> int:
