@@ -45,7 +45,8 @@ def _run_exact(plant, cells, starts, goals, policy, cycles):
     return rec.log, sim
 
 
-def _run_reports(plant, cells, starts, goals, policy, cycles, first_cycle_steps=0):
+def _run_reports(plant, cells, starts, goals, policy, cycles, first_cycle_steps=0,
+                 again_after_command=True):
     """The node's way in: a task per AGV, and a state report per AGV per time step with
     the position the plan put it at (as mock AGVs report it), then one cycle per period.
     ``first_cycle_steps``: time steps of reports (the AGVs standing, tasks known) before the
@@ -76,6 +77,8 @@ def _run_reports(plant, cells, starts, goals, policy, cycles, first_cycle_steps=
         plan = out.plan
         cmds = build_commands(plan, t, cells, dt, GRID.horizon_s, cycle)
         mgr.hand_out(plan, cmds)
+        if again_after_command:
+            report(t)
         for s in range(1, GRID.execute_steps + 1):
             step += 1
             for i, a in enumerate(plan.agv_ids):

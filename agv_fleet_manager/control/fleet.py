@@ -198,7 +198,12 @@ class FleetManager:
                     v.still_steps = 0
                 elif v.has_task and steps > 0:
                     v.still_steps += steps
-                if self.coordinator is not None:
+                # Arrivals are judged on new observations, as the simulator judges them after
+                # each step: a report again for the same instant and cell (a mock AGV's after
+                # a command) must not end a move-aside just adopted, whose route starts and
+                # ends at the goal it stands on.
+                if self.coordinator is not None and (r.stamp_s > before[1] + 1e-9
+                                                     or v.cell != before[0]):
                     self._check_arrival(v, r.stamp_s)
             return p
 
