@@ -13,6 +13,8 @@
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-paho-mqtt</exec_depend>
+  <exec_depend>python3-jsonschema</exec_depend>
 
   <!-- ROS 2 nodes (agv_fleet_manager/ros) and launch files -->
   <exec_depend>rclpy</exec_depend>
@@ -29,6 +31,7 @@
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>mosquitto</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -15,6 +15,9 @@ command -v cmake >/dev/null || need_apt+=(cmake)
 command -v g++ >/dev/null || need_apt+=(g++)
 command -v make >/dev/null || command -v ninja >/dev/null || need_apt+=(make)
 "$PY" -c "import venv, ensurepip" 2>/dev/null || need_apt+=(python3-venv)
+# the MQTT broker of the VDA 5050 tests and demo (started by them, never as a service we use)
+command -v mosquitto >/dev/null || [[ -x /usr/sbin/mosquitto ]] || need_apt+=(mosquitto)
+command -v openssl >/dev/null || need_apt+=(openssl)  # the TLS test's throwaway CA
 if ((${#need_apt[@]})); then
   if [[ $(id -u) -eq 0 ]] && command -v apt-get >/dev/null; then
     echo "setup: installing ${need_apt[*]} with apt-get"

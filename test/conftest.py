@@ -162,6 +162,10 @@ SLOW = {
                         "test_qubo_ground_state_equals_ilp_optimum[5]"},
     "test_property.py": {"test_every_backend_plan_passes_the_validator"},
     "test_ros_blocks.py": {"test_two_way_aisle_keeps_moving_through_the_nodes"},
+    "test_vda5050_mqtt.py": {
+        "test_a_vehicle_process_takes_orders_over_the_broker_drives_and_reports",
+        "test_tls_with_a_throwaway_ca",
+        "test_broker_restart_mid_run_the_vehicle_ends_its_base_and_reconnects"},
     "test_ros_integration.py": {"test_every_agv_receives_commands_and_moves",
                                 "test_killing_the_planner_stops_every_agv_within_its_"
                                 "command_validity"},
