@@ -184,6 +184,35 @@ def _scale(results: Path) -> list[str]:
     return L
 
 
+def _movingai_ros(results: Path) -> list[str]:
+    """Section "MovingAI through the ROS nodes" from ros_movingai_*.json
+    (benchmarks/movingai_ros.py)."""
+    runs = [(f.stem, json.loads(f.read_text()))
+            for f in sorted(results.glob("ros_movingai_*.json"))]
+    if not runs:
+        return []
+    L = ["## MovingAI through the ROS nodes (issue 13)", "",
+         "The same one-shot run twice: in-process (the simulator drives the fleet manager) and "
+         "through the real nodes in separate processes over loopback DDS (the `planner` node, "
+         "mock AGVs 50 per process, the dispatcher with one task per AGV, the `fleet_monitor` "
+         "as the independent check of collisions and arrivals from the AGVs' reported states, "
+         "also between reports, and the lockstep clock, which also waits for every AGV's "
+         "command). Sum of costs and makespan in steps; in the ROS run an AGV's cost counts "
+         "from the first cycle that planned every AGV.", "",
+         "| run | agents | backend | reached (in-process / ROS) | sum of costs (in-process / "
+         "ROS) | ratio | makespan | collisions (ROS monitor) | ROS wall s |",
+         "|---|--:|---|--:|--:|--:|--:|--:|--:|"]
+    for name, r in runs:
+        a, b = r["inprocess"], r["ros"]
+        ratio = r["ratio_sum_of_costs"]
+        L.append(f"| {name} | {r['agents']} | `{r['backend']}` | {a['success']} / "
+                 f"{b['success']} | {a['sum_of_costs'] or '-'} / {b['sum_of_costs'] or '-'} | "
+                 f"{'-' if ratio is None else f'{ratio:.4f}'} | {a['makespan'] or '-'} / "
+                 f"{b['makespan'] or '-'} | {b['collisions']} | {b['wall_s']:.0f} |")
+    L += [""] + [f"- command: `.venv/bin/python {r['command']}`" for _, r in runs] + [""]
+    return L
+
+
 def _block_plants(results: Path) -> list[str]:
     """Section "Two-way aisles and dead-end spurs" from block_plants.json
     (benchmarks/block_plants.py)."""
@@ -284,6 +313,7 @@ def build(results: Path, figures: Path, md: Path) -> str:
             L += [f"![TTS and P0 against binaries]({_rel(f, md)})", ""]
     L += _scale(results)
     L += _movingai(results)
+    L += _movingai_ros(results)
     L += _block_plants(results)
     gifs = sorted(figures.glob("anim_*.gif"))
     if gifs:

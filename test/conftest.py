@@ -122,6 +122,7 @@ MODULE_LAYERS = {
     "test_validator.py": ("unit",),
     "test_vda5050.py": ("unit",),
     "test_vda5050_mqtt.py": ("mqtt",),
+    "test_vda5050_bridge.py": ("mqtt", "dds"),
     "test_warehouse.py": ("unit",),
 }
 TEST_LAYERS = {
