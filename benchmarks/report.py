@@ -198,7 +198,11 @@ def _movingai_ros(results: Path) -> list[str]:
          "as the independent check of collisions and arrivals from the AGVs' reported states, "
          "also between reports, and the lockstep clock, which also waits for every AGV's "
          "command). Sum of costs and makespan in steps; in the ROS run an AGV's cost counts "
-         "from the first cycle that planned every AGV.", "",
+         "from the first cycle that planned every AGV. The node numbers its cycles from 1 (its "
+         "cycle 0 is the start-up status), the simulator from 0, and a backend's seed is the "
+         "run's seed plus the cycle: the ROS run with seed 0 makes the plans of the in-process "
+         "run with seed 1 (for `highs+split` its sum of costs and makespan are the seed-1 row "
+         "of the MovingAI table).", "",
          "| run | agents | backend | reached (in-process / ROS) | sum of costs (in-process / "
          "ROS) | ratio | makespan | collisions (ROS monitor) | ROS wall s |",
          "|---|--:|---|--:|--:|--:|--:|--:|--:|"]
