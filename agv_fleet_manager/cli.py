@@ -10,7 +10,7 @@ from pathlib import Path
 from .control.params import add_cli_options
 from .core.blocks import check_blocks, find_blocks
 from .core.cells import CellGraph
-from .core.plant import PlantFileError, load_plant
+from .core.plant import PlantFileError, check_fleet_starts, load_plant
 from .core.plant_files import find_plant
 from .core.types import PlanningConfig
 
@@ -70,15 +70,16 @@ def _simulate(args, name: str, progress: bool):
 
 _COLUMNS = [
     ("controller", "{}"), ("working %", "{:.1f}"), ("waiting %", "{:.1f}"),
-    ("laps/h", "{:.0f}"), ("collisions", "{}"), ("near misses", "{}"), ("deadlocks", "{}"),
+    ("laps/h", "{:.0f}"), ("collisions", "{}"), ("near misses", "{}"),
+    ("min dist m", "{:.2f}"), ("min gap m", "{:.2f}"), ("deadlocks", "{}"),
     ("p50 ms", "{:.2f}"), ("p99 ms", "{:.2f}"), ("max ms", "{:.2f}"), ("fallbacks", "{}"),
 ]
 
 
 def _row(r) -> list:
     return [r.controller, 100 * r.working_rate, 100 * r.waiting_rate, r.throughput_laps_per_h,
-            r.collisions, r.near_misses, r.deadlocks, r.latency_ms["p50"], r.latency_ms["p99"],
-            r.latency_ms["max"], r.fallbacks]
+            r.collisions, r.near_misses, r.min_distance_m, r.min_gap_m, r.deadlocks,
+            r.latency_ms["p50"], r.latency_ms["p99"], r.latency_ms["max"], r.fallbacks]
 
 
 def format_table(results) -> str:
@@ -104,6 +105,10 @@ def cmd_simulate(args) -> int:
     else:
         print(f"plant {args.plant}, {args.duration:.0f} s plant time, seed {args.seed}")
         print(format_table(results))
+        print("min dist: smallest distance between two AGVs' centres in the plane (safety "
+              f"distance {results[0].safety_distance_m:g} m); min gap: smallest clearance "
+              "between two bodies; collisions: bodies overlapping; near misses: centres "
+              "closer than the safety distance (measured by the simulator, in the plane)")
         if len(results) > 1:
             base = results[0]
             for r in results[1:]:
@@ -129,7 +134,8 @@ def cmd_plants_check(args) -> int:
                              safety_distance_m=plant.params.safety_distance_m,
                              horizon_s=args.dt, period_s=args.dt)  # the separation counts
         findings = check_blocks(plant, cells, cfg)
-        errors = [x for x in findings if x.level == "error"]
+        starts = check_fleet_starts(plant)
+        errors = [x for x in findings if x.level == "error"] + starts
         print(f"{'ERROR' if errors else 'OK'} {f}: plant {plant.name!r}, "
               f"{plant.graph.number_of_nodes()} nodes, "
               f"{plant.graph.number_of_edges()} lanes, {len(plant.intersections())} "
@@ -137,11 +143,29 @@ def cmd_plants_check(args) -> int:
               f"{len(plant.fleet)} AGVs, {cells.num_cells} cells of {cells.cell_length_m} m, "
               f"{len(find_blocks(cells, cfg.min_separation_cells))} blocks (two-way "
               "single-lane aisles and dead-end spurs)")
+        print(f"  {_footprint_line(plant)}")
+        for x in starts:
+            print(f"  ERROR {x}")
         for x in findings:
             print(f"  {x}")
         if errors:
             status = 1
     return status
+
+
+def _footprint_line(plant) -> str:
+    """The bodies, the safety distance and the body clearance it guarantees."""
+    from .core.plant_model import required_centre_distance
+
+    p = plant.params
+    sizes = {plant.footprint(fe.agv_id) for fe in plant.fleet} | {p.footprint}
+    big = max(sizes, key=lambda f: f.diagonal_m)
+    worst = p.safety_distance_m - required_centre_distance(big, big)
+    listed = ", ".join(f"{f.length_m:g} x {f.width_m:g} m" for f in sorted(
+        sizes, key=lambda f: (f.length_m, f.width_m)))
+    return (f"AGV bodies {listed}; safety distance {p.safety_distance_m:g} m between centres "
+            f"in the plane: bodies at least {worst:.2f} m apart in any headings, "
+            f"{p.safety_distance_m - big.length_m:.2f} m nose to tail")
 
 
 def cmd_backends(args) -> int:

@@ -28,6 +28,7 @@ from agv_fleet_manager.core import (  # noqa: E402
     RouteDatabase,
     build_problem,
 )
+from agv_fleet_manager.core.clearance import plane_conflicts  # noqa: E402
 from benchmarks.annealers import ring_grid_plant, tts  # noqa: E402,F401
 
 PAPER_PLANT = ROOT / "config/plants/paper_plant.yaml"
@@ -107,7 +108,8 @@ def crossing_instance(n_binaries: int, seed: int, config: PlanningConfig | None 
     cells = CellGraph(plant, config.cell_length_m)
     db = RouteDatabase(cells)
     loops = [db.loop(r) for r in sorted(cells.plant.routes)]
-    ptr, idx = cells.balls(config.footprint_radius)
+    rule = plane_conflicts(cells, config.safety_distance_m)
+    ptr, idx = rule.near_ptr, rule.near_idx  # cells too near in the plane: one AGV each
     look = config.horizon_steps + int(round(config.follower_lookahead_m
                                             / config.cell_length_m)) + 1
     rng = np.random.default_rng(seed)
@@ -117,10 +119,9 @@ def crossing_instance(n_binaries: int, seed: int, config: PlanningConfig | None 
     def place(r, k, active=True):
         lp = loops[r]
         c = lp[k % len(lp)]
-        ball = set(idx[ptr[c]:ptr[c + 1]].tolist())
-        if ball & taken:
+        if taken.intersection(idx[ptr[c]:ptr[c + 1]].tolist()):
             return False
-        taken.update(ball)
+        taken.add(c)
         agvs.append(AgvSnapshot(f"agv{len(agvs):05d}",
                                 tuple(lp[(k + j) % len(lp)] for j in range(look)),
                                 active=active))

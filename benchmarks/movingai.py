@@ -38,17 +38,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agv_fleet_manager.control.detours import DetourPolicy  # noqa: E402
 from agv_fleet_manager.control.factory import make_controller  # noqa: E402
 from agv_fleet_manager.core import CellGraph, PlanningConfig  # noqa: E402
-from agv_fleet_manager.core.movingai import load_movingai_map  # noqa: E402
-from agv_fleet_manager.core.plant_model import PlantParams  # noqa: E402
+from agv_fleet_manager.core.movingai import MOVINGAI_PARAMS, load_movingai_map  # noqa: E402
 from agv_fleet_manager.sim.scenarios import load_scen  # noqa: E402
 from agv_fleet_manager.sim.simulator import OneShot, RandomGoals, Simulator  # noqa: E402
 from benchmarks.common import machine  # noqa: E402
 
 
 def movingai_config(horizon_steps: int, period_steps: int) -> PlanningConfig:
-    """One grid cell per step; safety distance one cell (vertex and swap conflicts)."""
+    """One grid cell per step; the safety distance of :data:`MOVINGAI_PARAMS` (vertex and
+    swap conflicts, following round a corner allowed)."""
     return PlanningConfig(dt_s=1.0, speed_mps=1.0, horizon_s=float(horizon_steps),
-                          period_s=float(period_steps), safety_distance_m=1.0,
+                          period_s=float(period_steps),
+                          safety_distance_m=MOVINGAI_PARAMS.safety_distance_m,
                           merge_zones=False)  # at a separation of one cell a merge zone is
     # just the node itself, which the (t, cell) resources already cover
 
@@ -59,8 +60,7 @@ def run(map_path: str, scen_path: str, agents: int, backend: str, detours: bool,
         progress: bool = False, mode: str = "one-shot") -> dict:
     t0 = time.perf_counter()
     plant = load_movingai_map(map_path)
-    plant = dataclasses.replace(plant, params=PlantParams(speed_mps=1.0, safety_distance_m=1.0,
-                                                          agv_length_m=0.5))
+    plant = dataclasses.replace(plant, params=MOVINGAI_PARAMS)
     cfg = movingai_config(horizon, period)
     cells = CellGraph(plant, cfg.cell_length_m)
     pairs = load_scen(scen_path, agents)

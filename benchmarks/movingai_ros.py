@@ -24,9 +24,10 @@ costs (ROS / in-process). Measures and prints; never fails on a result.
 
 A MovingAI ``.map`` carries neither stations nor vehicle parameters, which tasks and the nodes
 need: the ROS run loads a plant YAML written from the map into a temporary folder
-(:func:`agv_fleet_manager.ros.one_shot.write_grid_plant`: the same graph, speed 1 m/s, safety
-distance 1 m, AGV length 0.5 m, a station at each goal). The MovingAI files are data from
-elsewhere: pass their paths, never copy them into the repository.
+(:func:`agv_fleet_manager.ros.one_shot.write_grid_plant`: the same graph, the vehicles of
+:data:`agv_fleet_manager.core.movingai.MOVINGAI_PARAMS`, a station at each goal). The
+MovingAI files are data from elsewhere: pass their paths, never copy them into the
+repository.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from agv_fleet_manager.control.params import PLANNER_PARAMS, planner_settings  # noqa: E402
+from agv_fleet_manager.core.movingai import MOVINGAI_PARAMS  # noqa: E402
 from agv_fleet_manager.ros import one_shot  # noqa: E402
 from agv_fleet_manager.sim.scenarios import load_scen  # noqa: E402
 from benchmarks import movingai  # noqa: E402
@@ -69,7 +71,7 @@ def planner_values(a) -> dict:
     """The planner node's parameters for this run (the in-process run uses the same
     coordination policy, built from them)."""
     return {"dt_s": 1.0, "period_s": float(a.period), "horizon_s": float(a.horizon),
-            "safety_distance_m": 1.0, "merge_zones": False,
+            "safety_distance_m": MOVINGAI_PARAMS.safety_distance_m, "merge_zones": False,
             "time_limit_s": float(a.time_limit), "deadline_s": float(a.period),
             "state_sync_timeout_s": 10.0}
 

@@ -84,7 +84,7 @@ def main():
     out = [HEADER.format(args=args).rstrip("\n"),
            "name: paper_plant",
            "description: Reconstruction of the 10-AGV, 4-loop plant of Ohzeki et al. 2019",
-           "params: {speed_mps: 0.5, safety_distance_m: 1.5, agv_length_m: 1.0}",
+           "params: {speed_mps: 0.5, safety_distance_m: 1.5, agv_length_m: 1.0, agv_width_m: 0.6}",
            "nodes:"]
     out += [f"  - {{id: {nid(p)}, x: {10 * p[0]}, y: {10 * p[1]}}}" for p in nodes]
     out.append("lanes:")

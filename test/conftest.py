@@ -102,6 +102,7 @@ MODULE_LAYERS = {
     "test_bags_io.py": ("bags",),
     "test_bags_replay.py": ("bags",),
     "test_benchmarks_quick.py": ("sim",),
+    "test_assignment.py": ("unit",),
     "test_clearance.py": ("unit",),
     "test_cli.py": ("unit",),
     "test_decompose.py": ("unit",),
@@ -119,6 +120,7 @@ MODULE_LAYERS = {
     "test_sim.py": ("sim",),
     "test_solvers.py": ("unit",),
     "test_structure.py": ("unit",),
+    "test_task_board.py": ("unit",),
     "test_validator.py": ("unit",),
     "test_vda5050.py": ("unit",),
     "test_vda5050_mqtt.py": ("mqtt",),
@@ -162,6 +164,7 @@ SLOW = {
                         "test_qubo_ground_state_equals_ilp_optimum[4]",
                         "test_qubo_ground_state_equals_ilp_optimum[5]"},
     "test_property.py": {"test_every_backend_plan_passes_the_validator"},
+    "test_clearance.py": {"test_no_backend_brings_bodies_closer_than_the_safety_distance"},
     "test_ros_blocks.py": {"test_two_way_aisle_keeps_moving_through_the_nodes"},
     "test_vda5050_mqtt.py": {
         "test_a_vehicle_process_takes_orders_over_the_broker_drives_and_reports",

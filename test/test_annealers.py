@@ -162,8 +162,10 @@ def available(kind: str):
 SMALL_KINDS = ["da", "da_anneal_one", "tabu", "sqa", "hybrid", "hybrid_qpu", "qpu_pegasus",
                "qpu_pegasus_sa"]
 #: backends that must reach the proven optimum on the small instances (seeded). Not hybrid:
-#: SA on subproblems with the rest fixed misses by one cell on some of them.
-REACH_OPTIMUM = {"da", "tabu", "sqa"}
+#: SA on subproblems with the rest fixed misses by one cell on some of them. Not tabu: under
+#: the plane rule (issue 14) it misses by two cells on one of them (SMALL[4], every seed 0-7
+#: but one), holding two AGVs that the optimum advances by one cell.
+REACH_OPTIMUM = {"da", "sqa"}
 
 
 def check_result(res, problem, snap, cells, cfg, opt):

@@ -12,7 +12,6 @@ from agv_fleet_manager.core import (
     AgvSnapshot,
     FleetSnapshot,
     PlanningConfig,
-    PlanValidator,
     RouteDatabase,
     UnsafeSnapshotError,
     build_problem,
@@ -27,7 +26,7 @@ def test_paper_numbers_give_six_candidates(config):
     assert config.horizon_steps == 5
     assert config.execute_steps == 3
     assert config.min_separation_cells == 3
-    assert config.footprint_radius == 1  # 2r+1 = 3 cells = 1.5 m, exact
+    assert config.footprint_radius == 1  # 2r+1 = 3 cells = 1.5 m along a lane
 
 
 def test_config_rejects_bad_values():
@@ -67,20 +66,31 @@ def test_route_database_caches(paper_cells):
         db.shortest("n0_0", "nowhere")
 
 
+def plane_approach(xy, ca, cb) -> float:
+    """Closest approach (m) of two cell sequences ``ca``, ``cb`` (one cell per step, moving
+    in straight lines between cells), by sampling each step at 240 instants: every closest
+    approach on these grids (cell offsets of 0.5 m, moves of 0.5 m along the axes) falls on
+    a multiple of 1/240 of a step. Independent of the index and of the validator."""
+    s = np.linspace(0.0, 1.0, 241)[:, None]
+    best = np.inf
+    for t in range(len(ca) - 1):
+        pa = xy[ca[t]] + s * (xy[ca[t + 1]] - xy[ca[t]])
+        pb = xy[cb[t]] + s * (xy[cb[t + 1]] - xy[cb[t]])
+        best = min(best, float(np.hypot(*(pa - pb).T).min()))
+    return best
+
+
 def brute_force_conflicts(problem, config):
-    """All pairs of candidates of different AGVs, distance measured by the validator's own
-    geometry (metres along lanes), never by the (t, cell) index."""
-    val = PlanValidator(problem.cells, config.safety_distance_m, config.speed_mps, config.dt_s)
-    sep_m = (2 * config.footprint_radius + 1) * config.cell_length_m
+    """All pairs of candidates of different AGVs whose centres come closer than the safety
+    distance in the plane at some instant (:func:`plane_approach`), never by the index."""
     out = set()
+    xy = problem.cells.xy
     for a, b in itertools.combinations(range(problem.num_variables), 2):
         if problem.cand_agv[a] == problem.cand_agv[b]:
             continue
-        for t in range(1, problem.horizon_steps + 1):
-            d = val.lane_distance(int(problem.positions[a, t]), int(problem.positions[b, t]))
-            if d < sep_m - 1e-6:
-                out.add((a, b))
-                break
+        if plane_approach(xy, problem.positions[a], problem.positions[b]) < (
+                config.safety_distance_m - 1e-6):
+            out.add((a, b))
     return out
 
 
@@ -93,7 +103,7 @@ def test_conflict_index_equals_brute_force(seed):
     cells, snap, cfg = inst
     p = build_problem(cells, snap, cfg)
     got = {tuple(x) for x in p.conflicts.tolist()}
-    assert got == brute_force_conflicts(p, cfg)
+    assert got == brute_force_conflicts(p, cfg)  # nothing unsafe allowed, nothing safe barred
 
 
 def test_unsafe_snapshot_is_reported(paper_cells, config):
@@ -103,27 +113,33 @@ def test_unsafe_snapshot_is_reported(paper_cells, config):
         build_problem(paper_cells, snap, config)
 
 
-def test_merge_zone_prevents_the_standoff(paper_cells, config):
-    """Two AGVs on different lanes into one merge node may not both be on its approach."""
-    g = paper_cells.plant.graph
-    merge = next(n for n in g.nodes if g.in_degree(n) >= 2)
-    u1, u2 = list(g.predecessors(merge))[:2]
-    l1, l2 = paper_cells.lane_cells[(u1, merge)], paper_cells.lane_cells[(u2, merge)]
-    out = next(iter(g.successors(merge)))
-    beyond = paper_cells.lane_cells[(merge, out)][1:]
+def test_merge_zone_prevents_the_standoff():
+    """Two AGVs on different lanes into one merge node may not both be on its approach.
+    The lanes come in from opposite sides: on perpendicular ones (the paper plant's) the
+    plane rule alone keeps two AGVs off the approach, here only the zone rule does."""
+    from agv_fleet_manager.core import CellGraph, plant_from_dict
+
+    plant = plant_from_dict({
+        "nodes": [{"id": "w", "x": -5, "y": 0}, {"id": "e", "x": 5, "y": 0},
+                  {"id": "m", "x": 0, "y": 0}, {"id": "n", "x": 0, "y": 5}],
+        "lanes": [{"from": "w", "to": "m"}, {"from": "e", "to": "m"}, {"from": "m", "to": "n"}]})
+    config = PlanningConfig()
+    cells = CellGraph(plant, config.cell_length_m)
+    l1, l2 = cells.lane_cells[("w", "m")], cells.lane_cells[("e", "m")]
+    beyond = cells.lane_cells[("m", "n")][1:]
     # A 4 cells before the node, B 3 cells before: each can reach the approach (2 cells).
     pa = tuple(l1[-5:]) + beyond
     pb = tuple(l2[-4:]) + beyond
     snap = FleetSnapshot((AgvSnapshot("a", pa), AgvSnapshot("b", pb)))
-    p = build_problem(paper_cells, snap, config)
+    p = build_problem(cells, snap, config)
     best = get_backend("highs").solve(p, time_limit_s=5, seed=0)
     traj = p.trajectories(best.choice)
-    zones = [set(z.tolist()) for z in paper_cells.merge_approaches(2)]
-    zone = next(z for z in zones if paper_cells.node_cell[merge] in z)
+    zone = set(next(iter(cells.merge_approaches(2))).tolist())
+    assert cells.node_cell["m"] in zone
     for t in range(traj.shape[1]):
         assert not (traj[0, t] in zone and traj[1, t] in zone)
     # without the zone rule both may stop on the approach: the deadlock the rule prevents
-    p2 = build_problem(paper_cells, snap, PlanningConfig(merge_zones=False))
+    p2 = build_problem(cells, snap, PlanningConfig(merge_zones=False))
     assert len(p2.conflicts) < len(p.conflicts)
 
 

@@ -607,19 +607,27 @@ def test_lockstep_clock_conditions():
     assert list(LockstepClock(end).times()) == [0.5, 1.0, 1.5, 2.0]
 
 
-def test_lane_geometry_agrees_with_the_validator_at_cell_centres(paper_plant, paper_cells):
+def test_lane_geometry_agrees_with_the_cell_graph_at_cell_centres(paper_plant, paper_cells):
+    """Distance along lanes (the monitor's information) equals the shortest path through
+    the cell graph, each step its straight length (the validator measures in the plane)."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
     geo = LaneGeometry(paper_plant)
-    val = PlanValidator(paper_cells, 1.5, 0.5, 1.0)
+    c = paper_cells
+    rows = np.repeat(np.arange(c.num_cells), np.diff(c.adj_indptr))
+    w = np.hypot(*(c.xy[c.adj_indices] - c.xy[rows]).T)
+    graph = csr_matrix((w, c.adj_indices, c.adj_indptr), shape=(c.num_cells,) * 2)
     rng = random.Random(0)
-    n = paper_cells.num_cells
+    n = c.num_cells
     for _ in range(300):
         c1 = rng.randrange(n)
         c2 = rng.choice([rng.randrange(n), c1 + rng.randint(-6, 6)]) % n
-        p1, p2 = (geo.locate(*paper_cells.xy[c]) for c in (c1, c2))
+        p1, p2 = (geo.locate(*c.xy[k]) for k in (c1, c2))
         assert p1[2] < 1e-9 and p2[2] < 1e-9
-        d_val = val.lane_distance(c1, c2)
-        if d_val <= 3.0:  # the validator only measures out to twice the safety distance
-            assert geo.distance(p1[:2], p2[:2]) == pytest.approx(d_val, abs=1e-9)
+        d_ref = float(dijkstra(graph, directed=False, indices=c1)[c2])
+        if d_ref <= 3.0:
+            assert geo.distance(p1[:2], p2[:2]) == pytest.approx(d_ref, abs=1e-9)
 
 
 def test_observer_counts_violations_contacts_and_waiting(paper_plant, paper_cells):
@@ -779,8 +787,9 @@ def test_grid_plant_file_is_the_map_with_movingai_parameters_and_goal_stations(t
     assert sorted(a.graph.nodes) == sorted(b.graph.nodes)
     assert sorted(a.graph.edges) == sorted(b.graph.edges)
     assert all(a.xy(n) == b.xy(n) for n in a.graph.nodes)
-    assert (b.params.speed_mps, b.params.safety_distance_m, b.params.agv_length_m) == (
-        1.0, 1.0, 0.5)
+    from agv_fleet_manager.core.movingai import MOVINGAI_PARAMS
+
+    assert b.params == MOVINGAI_PARAMS  # the vehicles of benchmarks/movingai.py
     assert b.stations == {g: g for _, g in TINY_PAIRS}
     from agv_fleet_manager.ros.one_shot import write_grid_plant
 
@@ -841,7 +850,9 @@ def test_observer_sees_a_swap_between_reports_only_with_substeps(tmp_path, subst
     obs.finish()
     r = obs.report()
     assert r["collisions"] == collisions and r["interpolated_collisions"] == collisions
-    assert r["safety_violations"] == 0  # at the reported instants they are 1 cell apart
+    # at the reported instants they are 1 cell (the safety distance) apart; between them
+    # (substeps) their centres pass through each other: a near miss as well
+    assert r["safety_violations"] == collisions
     if collisions:
         assert r["violations"][0]["interpolated"] and r["min_euclid_m"] == 0.0
 
@@ -918,7 +929,8 @@ def test_one_shot_logic_closed_loop_equals_the_in_process_benchmark(tmp_path):
     for task in OneShotTasks(plant, goals).all():
         assert fm.set_task(task) is None
     agvs = {a: MockAgv(a, cells, cells.node_cell[s], 1.0) for a, (s, _) in zip(ids, TINY_PAIRS)}
-    obs = FleetObserver(plant, cells, ids, 1.0, 1.0, 0.5, substeps=4,
+    obs = FleetObserver(plant, cells, ids, 1.0, plant.params.safety_distance_m,
+                        plant.params.agv_length_m, substeps=4,
                         goals={a: plant.xy(g) for a, g in goals.items()})
 
     def report_states(t):
@@ -1058,3 +1070,70 @@ def test_snapshot_lists_the_inputs_it_was_built_from(tracker, paper_plant, paper
     assert inputs[a][0] == 2.0 and inputs[b][0] == 2.5
     assert all(inputs[c][0] is None for c in ids[2:])
     assert all(inputs[c][1] for c in ids)  # every AGV has its loop task
+
+
+# --- VDA 5050 bridge parameters (issue 16) ---------------------------------------------------
+
+
+def test_bridge_config_defaults_and_yaml_agree():
+    fleet = [f"agv{i:02d}" for i in range(1, 11)]
+    c = rcfg.bridge_config_from_params({}, fleet)
+    assert (c.agv_ids, c.version, c.serials, c.username, c.interface) == (
+        tuple(fleet), "2.1", None, None, None)
+    assert (c.broker_url, c.password_env, c.publish_period_s) == (
+        "mqtt://127.0.0.1:1883", "VDA5050_MQTT_PASSWORD", 0.1)
+    shipped = yaml.safe_load((ROOT / "config/params/vda5050_bridge.yaml").read_text())
+    vals = shipped["vda5050_bridge"]["ros__parameters"]
+    assert rcfg.bridge_config_from_params(vals, fleet) == c
+    defaults = {s.name: s.default for s in rcfg.BRIDGE_PARAMS}
+    assert {k: v for k, v in vals.items()} == {k: defaults[k] for k in vals}
+    assert not any("password" == s.name for s in rcfg.BRIDGE_PARAMS)  # never a parameter
+
+
+def test_bridge_config_takes_version_serials_user_and_tls():
+    c = rcfg.bridge_config_from_params(
+        {"major_version": 3, "manufacturer": "ACME", "serial_numbers": ["SN-1", "SN-2"],
+         "agv_ids": ["agv01", "agv02"], "broker_url": "mqtts://fleet@10.0.0.5",
+         "ca_file": "/ca.crt", "cert_file": "/me.crt", "key_file": "/me.key",
+         "interface_name": "plant7"}, ["agv09"])
+    assert (c.version, c.serials, c.username, c.interface) == (
+        "3.0", {"agv01": "SN-1", "agv02": "SN-2"}, "fleet", "plant7")
+    assert (c.ca_file, c.cert_file, c.key_file) == ("/ca.crt", "/me.crt", "/me.key")
+    assert rcfg.bridge_config_from_params({"username": "ops"}, ["a1"]).username == "ops"
+
+
+@pytest.mark.parametrize("values, words", [
+    ({"broker_url": "http://127.0.0.1"}, ["broker_url", "mqtt://"]),
+    ({"broker_url": "mqtt://fleet:secret@127.0.0.1"}, ["password", "password_file"]),
+    ({"serial_numbers": ["SN-1"]}, ["serial_numbers", "1 entries for 2"]),
+    ({"serial_numbers": ["SN-1", "SN-2"]}, ["manufacturer"]),
+    ({"manufacturer": "AC/ME"}, ["manufacturer", "'/'"]),
+    ({"manufacturer": "ACME", "serial_numbers": ["SN 1", "SN-2"]}, ["agv01", "serialNumber"]),
+    ({"publish_period_s": 0.3}, ["publish_period_s", "divide 1 s"]),
+    ({"major_version": 4}, ["major_version"]),
+    ({"ca_file": "/ca.crt"}, ["ca_file", "mqtts://"]),
+    ({"broker_url": "mqtts://h", "cert_file": "/me.crt"}, ["key_file"]),
+    ({"agv_ids": ["1bad"]}, ["agv_ids", "'1bad'"]),
+])
+def test_bridge_config_refuses_bad_values_naming_them(values, words):
+    with pytest.raises((ValueError, TypeError)) as e:
+        rcfg.bridge_config_from_params(values, ["agv01", "agv02"])
+    for w in words:
+        assert w in str(e.value), str(e.value)
+
+
+def test_bridge_password_from_file_or_environment(tmp_path):
+    f = tmp_path / "pw"
+    f.write_text("s3cret\nignored\n")
+    c = rcfg.bridge_config_from_params({"password_file": str(f)}, ["a1"])
+    assert rcfg.bridge_password(c, {"VDA5050_MQTT_PASSWORD": "env"}) == "s3cret"
+    c = rcfg.bridge_config_from_params({"password_env": "MY_PW"}, ["a1"])
+    assert rcfg.bridge_password(c, {"MY_PW": "from-env"}) == "from-env"
+    assert rcfg.bridge_password(c, {}) is None
+    f.write_text("\n")
+    with pytest.raises(ValueError, match="empty"):
+        rcfg.bridge_password(rcfg.bridge_config_from_params({"password_file": str(f)}, ["a1"]),
+                             {})
+    with pytest.raises(ValueError, match="cannot read"):
+        rcfg.bridge_password(rcfg.bridge_config_from_params(
+            {"password_file": str(tmp_path / "none")}, ["a1"]), {})

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from agv_fleet_manager.control.factory import make_controller
-from agv_fleet_manager.core import CellGraph, Plan, PlanValidator, RouteDatabase
+from agv_fleet_manager.core import CellGraph, Plan, RouteDatabase
 from agv_fleet_manager.core.generators import warehouse_plant
 from agv_fleet_manager.sim.figures import waiting_map
 from agv_fleet_manager.sim.scenarios import separated_starts
@@ -69,6 +69,47 @@ def executed(rec: Recorder, config, duration_s: float) -> list[tuple]:
     return out
 
 
+def rectangle(c, heading, length, width) -> list[tuple[float, float]]:
+    """Corners of a body, counter-clockwise."""
+    u = np.array([math.cos(heading), math.sin(heading)])
+    w = np.array([-u[1], u[0]])
+    return [tuple(c + sx * length / 2 * u + sy * width / 2 * w)
+            for sx, sy in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
+
+
+def overlap_area(a, b) -> float:
+    """Area (m²) of the intersection of convex polygons ``a`` and ``b`` (counter-clockwise):
+    ``a`` clipped by each edge of ``b`` (Sutherland-Hodgman), then the shoelace formula.
+    Independent of the separating-axis test the code uses."""
+    def inside(p, e0, e1):
+        return (e1[0] - e0[0]) * (p[1] - e0[1]) - (e1[1] - e0[1]) * (p[0] - e0[0]) >= 0
+
+    def cut(p, q, e0, e1):
+        d1 = (q[0] - p[0], q[1] - p[1])
+        d2 = (e1[0] - e0[0], e1[1] - e0[1])
+        den = d1[0] * d2[1] - d1[1] * d2[0]
+        t = ((e0[0] - p[0]) * d2[1] - (e0[1] - p[1]) * d2[0]) / den
+        return (p[0] + t * d1[0], p[1] + t * d1[1])
+
+    poly = list(a)
+    for k in range(len(b)):
+        e0, e1 = b[k], b[(k + 1) % len(b)]
+        out = []
+        for m in range(len(poly)):
+            p, q = poly[m - 1], poly[m]
+            if inside(q, e0, e1):
+                if not inside(p, e0, e1):
+                    out.append(cut(p, q, e0, e1))
+                out.append(q)
+            elif inside(p, e0, e1):
+                out.append(cut(p, q, e0, e1))
+        poly = out
+        if not poly:
+            return 0.0
+    return 0.5 * abs(sum(poly[m - 1][0] * poly[m][1] - poly[m][0] * poly[m - 1][1]
+                         for m in range(len(poly))))
+
+
 def pairs_within(p: np.ndarray, d: float):
     """Index pairs (i < j) of the points ``p`` closer than ``d``, and all pairwise distances."""
     dist = np.hypot(*(p[:, None, :] - p[None, :, :]).transpose(2, 0, 1))
@@ -85,9 +126,10 @@ def recount(rec: Recorder, plant, cells, config, duration_s: float,
     one-shot run) in an earlier step; an AGV with a task waits in a step in which its
     executed cell does not change. On the plant's loop fleet (no ``goals``) a lap is a move
     into the first node of the AGV's route. A deadlock is a standstill of an AGV with a task
-    that lasts ``deadlock_timeout_s``. A collision (bodies closer than the AGV length at any
-    of ``substeps`` points of a step, moving linearly) and a near miss (closer than the
-    safety distance along the lanes after a step) count once while the pair stays so.
+    that lasts ``deadlock_timeout_s``. A collision (bodies overlapping, each facing its last
+    move, at any of ``substeps`` points of a step, moving linearly) and a near miss (centres
+    closer than the safety distance in the plane at one of those points) count once while
+    the pair stays so.
     """
     dt = config.dt_s
     run = executed(rec, config, duration_s)
@@ -101,9 +143,11 @@ def recount(rec: Recorder, plant, cells, config, duration_s: float,
         lap_cell = np.full(n, -1)
         goal_cell = np.array([cells.node_cell[goals[i]] for i in ids])
     arrived = np.zeros(n, dtype=bool)
-    lanes = PlanValidator(cells, config.safety_distance_m, config.speed_mps, dt)
-    length, safety = plant.params.agv_length_m, config.safety_distance_m
+    body = [plant.footprint(i) for i in ids]
+    touch = max(f.diagonal_m for f in body)  # farther apart, bodies cannot overlap
+    safety = config.safety_distance_m
     xy = cells.xy
+    heading = np.zeros(n)
     waiting = np.zeros(n)
     working = np.zeros(n)
     busy = np.zeros(n)
@@ -136,17 +180,18 @@ def recount(rec: Recorder, plant, cells, config, duration_s: float,
             new_stall = (still_for >= limit) & ~stalled
             deadlocks += int(new_stall.sum())
             stalled |= new_stall
+            d = xy[b] - xy[a]
+            heading = np.where(moved, np.arctan2(d[:, 1], d[:, 0]), heading)
             contact_now: set = set()
+            close_now: set = set()
             for k in range(1, substeps + 1):
                 p = xy[a] + k / substeps * (xy[b] - xy[a])
-                touching, dist = pairs_within(p, length - 1e-9)
-                contact_now |= touching
+                nearby, dist = pairs_within(p, touch)
+                contact_now |= {(i, j) for i, j in nearby if overlap_area(
+                    rectangle(p[i], heading[i], body[i].length_m, body[i].width_m),
+                    rectangle(p[j], heading[j], body[j].length_m, body[j].width_m)) > 1e-12}
+                close_now |= pairs_within(p, safety - 1e-6)[0]
                 min_d = min(min_d, float(dist.min()))
-            # Along the lanes is never shorter than straight: only pairs nearer than the
-            # safety distance in the plane can be nearer along the lanes.
-            candidates, _ = pairs_within(xy[b], safety)
-            close_now = {(i, j) for i, j in candidates
-                         if lanes.lane_distance(int(b[i]), int(b[j])) < safety - 1e-6}
             collisions += len(contact_now - contact)
             near += len(close_now - close)
             contact, close = contact_now, close_now
@@ -267,7 +312,7 @@ def test_safety_meter_detects_contact_and_near_misses(paper_plant, paper_cells, 
     stays one cell closer than the safety distance is a near miss."""
     from agv_fleet_manager.sim.simulator import SafetyMeter
 
-    meter = SafetyMeter(paper_cells, config, paper_plant.params.agv_length_m, substeps=4)
+    meter = SafetyMeter(paper_cells, config, [paper_plant.params.footprint] * 2, substeps=4)
     loop = RouteDatabase(paper_cells).loop("circumference")
     contact, near = set(), set()
     # b four cells (2 m) ahead of a; a catches up one cell (0.5 m) per step while b stands
@@ -277,10 +322,12 @@ def test_safety_meter_detects_contact_and_near_misses(paper_plant, paper_cells, 
         prev = np.array([loop[a0 + k], loop[b]])
         new = np.array([loop[a0 + k + 1], loop[b]])
         got.append(meter.check(prev, new, contact, near))
-    (c1, n1, _), (c2, n2, d2), (c3, n3, d3) = got
-    assert (c1, n1) == (0, 0)  # 1.5 m apart: at the safety distance
+    (c1, n1, _, g1), (c2, n2, d2, g2), (c3, n3, d3, g3) = got
+    assert (c1, n1) == (0, 0) and g1 == pytest.approx(0.5)  # 1.5 m: at the safety distance
     assert (c2, n2) == (0, 1) and d2 == pytest.approx(1.0)  # 1.0 m: too close, no contact
+    assert g2 == pytest.approx(0.0, abs=1e-9)  # nose to tail, touching
     assert (c3, n3) == (1, 0) and d3 == pytest.approx(0.5)  # 0.5 m < 1 m bodies: contact
+    assert g3 == 0.0
     # the same episode goes on: not counted again
     still = np.array([loop[a0 + 3], loop[b]])
     assert meter.check(still, still, contact, near)[:2] == (0, 0)

@@ -43,6 +43,7 @@ def test_swap_is_caught_at_the_half_step(paper_cells, config):
     plant = plant_from_dict({
         "nodes": [{"id": "a", "x": 0, "y": 0}, {"id": "b", "x": 2, "y": 0}],
         "lanes": [{"from": "a", "to": "b", "two_way": True}],
+        "params": {"safety_distance_m": 0.4, "agv_length_m": 0.3},  # bodies fit 0.4 m
     })
     cfg = PlanningConfig(safety_distance_m=0.4)
     cells = CellGraph(plant, cfg.cell_length_m)
@@ -71,15 +72,17 @@ def test_inactive_agv_must_hold(setup):
     assert v.validate(snap, np.array([[loop[0]] * 3])).ok
 
 
-def test_crossing_at_an_intersection_is_measured_through_it(paper_cells, config):
-    """Two AGVs on different lanes 0.5 m from the same node are 1.0 m apart along lanes."""
+def test_crossing_at_an_intersection_is_measured_in_the_plane(paper_cells, config):
+    """Two AGVs on different lanes 0.5 m from the same node are 1.0 m apart along lanes and
+    at most that in the plane (0.71 m on perpendicular lanes)."""
     v = PlanValidator(paper_cells, config.safety_distance_m, config.speed_mps, config.dt_s)
     g = paper_cells.plant.graph
     node = next(n for n in g.nodes if g.in_degree(n) >= 2)
     u1, u2 = list(g.predecessors(node))[:2]
     c1 = paper_cells.lane_cells[(u1, node)][-2]
     c2 = paper_cells.lane_cells[(u2, node)][-2]
-    assert v.lane_distance(c1, c2) == pytest.approx(1.0)
+    plane = float(np.hypot(*(paper_cells.xy[c1] - paper_cells.xy[c2])))
     r = v.validate(FleetSnapshot((AgvSnapshot("a", (c1,)), AgvSnapshot("b", (c2,)))),
                    np.array([[c1, c1], [c2, c2]]))
-    assert not r.ok
+    assert not r.ok and r.violations[0].kind == "separation"
+    assert r.min_distance_m == pytest.approx(plane) and plane <= 1.0 + 1e-9

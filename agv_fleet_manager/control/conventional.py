@@ -7,8 +7,10 @@ Rules, applied every time step (DESIGN.md §1; Ohzeki et al. 2019, "conventional
   is free, and only if the lane after the zone has room for it (it never blocks the box);
 * AGVs on priority routes (the circumference) go first when two want the same zone, then
   the AGV that has waited longest;
-* car-following: an AGV advances only if it stays at least the safety distance from every
-  other AGV.
+* car-following: an AGV advances only if its centre stays at least the safety distance
+  from every other AGV's in the plane (the planner's rule, :mod:`..core.clearance`: corners
+  and crossings included), also between steps: two moves that would pass closer than that
+  (rare: the plant's move cliques) are settled by holding the later one in the order below.
 
 It produces a :class:`Plan` over the same horizon as the QUBO planner by rolling these rules
 forward, so the simulator executes and validates both in the same way.
@@ -21,6 +23,7 @@ import time
 import numpy as np
 
 from ..core.cells import CellGraph
+from ..core.clearance import plane_conflicts
 from ..core.types import FleetSnapshot, Plan, PlanningConfig
 
 
@@ -49,7 +52,9 @@ class ConventionalController:
             self.zone_of[members] = z
             self.zone_cells.append(members)
         self.sep = config.min_separation_cells
-        self._near = cells.balls(self.sep - 1)  # cells closer than the separation
+        self._rule = plane_conflicts(cells, config.safety_distance_m)
+        # per cell, the cells closer than the safety distance in the plane (itself included)
+        self._near = (self._rule.near_ptr, self._rule.near_idx)
         self._waited: dict[str, int] = {}
 
     def _too_close(self, cell: int, occupied: np.ndarray) -> bool:
@@ -92,6 +97,7 @@ class ConventionalController:
         then priority routes, then the longest waiting. Updates ``pos_idx`` (index into each
         path) and ``waited`` (steps waited) in place."""
         n = len(agvs)
+        waited_before = waited.copy()
         holder = {}
         for i in range(n):
             z = self.zone_of[cur[i]]
@@ -120,7 +126,31 @@ class ConventionalController:
                     occupied[cur[i]] = True  # still there until the step ends
             if agvs[i].active:
                 waited[i] = 0 if moved else waited[i] + 1
-        return nxt
+        while True:  # moves that pass too close between the steps: the later one holds
+            i = self._last_passing(cur, nxt, order)
+            if i < 0:
+                return nxt
+            nxt[i] = cur[i]
+            pos_idx[i] -= 1
+            waited[i] = waited_before[i] + 1
+
+    def _last_passing(self, cur, nxt, order) -> int:
+        """The AGV latest in ``order`` whose move ``cur -> nxt`` shares a move clique with
+        another AGV's (their centres would pass closer than the safety distance between the
+        steps), or −1."""
+        rule = self._rule
+        if not rule.move_cliques:
+            return -1
+        m = rule.move_index(cur, nxt, self.cells.num_cells)
+        ptr, idx = rule.move_ptr, rule.move_clique
+        holders: dict[int, list[int]] = {}
+        for i in np.flatnonzero(m >= 0):
+            for q in idx[ptr[m[i]] : ptr[m[i] + 1]]:
+                holders.setdefault(int(q), []).append(int(i))
+        rank = {i: r for r, i in enumerate(order)}
+        late = [max(movers, key=rank.__getitem__) for ids in holders.values() if len(ids) > 1
+                for movers in [[i for i in ids if nxt[i] != cur[i]]] if movers]
+        return max(late, key=rank.__getitem__) if late else -1
 
     def _may_advance(self, path, k, here, z, zone_mine: bool, occupied) -> bool:
         """Whether an AGV at cell ``here`` may move to ``path[k]`` (in zone ``z``, −1: none):

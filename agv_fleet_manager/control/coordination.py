@@ -161,8 +161,8 @@ class Coordinator(ManeuverRule):
         times it was pushed out until it stays home for as long."""
         dp, E = self.dp, self.config.execute_steps
         for a in self.vehicles:
-            if a.loop or a.maneuver is not None:
-                continue
+            if a.loop or a.maneuver is not None or (a.path is None and not a.done):
+                continue  # (no path: no task yet, nothing to come nearer to)
             home = self._home(a)
             if a.done:
                 # Back home: the count starts again only once it has stayed (an AGV pushed out
@@ -234,6 +234,8 @@ class Coordinator(ManeuverRule):
                                  key=lambda k: (prio[k], k))
                 if holding[y] and len(waiters) >= 2 and waiters[0] not in tried:
                     pairs.append((waiters[0], waiters[-1]))
+                elif not holding[w] and w not in tried and blocker[w] == y:
+                    pairs.append((w, y))  # no refuge for y: the other of a head-on pair
 
     def _release_refuges(self) -> None:
         """Those that waited long enough in their refuge resume their goal."""

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..core.cells import CellGraph
+from ..core.clearance import plane_conflicts
 from ..core.problem import RouteProblem, UnsafeSnapshotError, build_problem
 from ..core.types import FleetSnapshot, Plan, PlanningConfig
 from ..solvers.base import Backend, BackendError, SolveResult
@@ -60,6 +61,7 @@ class OptimisingController:
         self.backend = backend
         self.backup = backup
         self.options = options
+        plane_conflicts(cells, config.safety_distance_m)  # once per plant, not in a cycle
 
     @property
     def name(self) -> str:

@@ -38,6 +38,8 @@ class CellGraph:
         node_cell: plant node → its cell.
         lane_cells: directed lane ``(u, v)`` → cells from ``u`` to ``v`` inclusive.
         locations: per cell, its :class:`CellLocation`.
+        cache: per-plant precomputations of other core modules, keyed by them (e.g.
+            :func:`.clearance.plane_conflicts`); computed once, on first use.
     """
 
     def __init__(self, plant: Plant, cell_length_m: float, tolerance: float = 0.25):
@@ -99,6 +101,7 @@ class CellGraph:
         self._balls: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._approaches: dict = {}
         self._kdtree = None
+        self.cache: dict = {}
 
     # -- geometry helpers ---------------------------------------------------------------------
 
@@ -176,6 +179,29 @@ class CellGraph:
         if loop:
             out.pop()
         return tuple(out)
+
+    def cells_along(self, hops: Sequence[tuple[NodeId, NodeId]], offset_m: float) -> int:
+        """How many cells ``offset_m`` metres are along the lanes ``hops``.
+
+        Raises:
+            PlantFileError: the offset does not fall on a cell.
+        """
+        k, left = 0, float(offset_m)
+        for u, v in hops:
+            seq = self.lane_cells[(u, v)]
+            length = self.plant.graph.edges[u, v]["length_m"]
+            if left >= length - 1e-9:
+                k, left = k + len(seq) - 1, left - length
+                continue
+            step = length / (len(seq) - 1)
+            j = int(round(left / step))
+            if abs(j * step - left) > 1e-6:
+                raise PlantFileError(
+                    self.plant.source, "start_offset_m",
+                    f"{offset_m} m is not on a cell (lane {u!r} -> {v!r} has cells every "
+                    f"{step:g} m); give a multiple of the cell length")
+            return k + j
+        return k
 
     def nearest_cell(self, x: float, y: float) -> tuple[CellId, float]:
         """The cell nearest to (x, y) and its distance (m)."""

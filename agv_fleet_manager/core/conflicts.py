@@ -1,11 +1,14 @@
 """Conflicts between candidates, from an index of (t, cell) resources (DESIGN.md §2).
 
-Each candidate claims the footprint ball of radius r around its cell at every step t ≥ 1; a
-resource claimed by candidates of two or more AGVs is contested. Contested resources give the
-ILP's cliques (Σ_{a ∈ R} q_a ≤ 1) and the QUBO's conflicting pairs, never by comparing all
-pairs of AGVs. Beyond the paper, each merge or crossing node's approach is one more resource
-per step (see :mod:`.problem`), and with zero-radius footprints each lane step is one, so
-adjacent AGVs cannot swap cells.
+Two candidates of different AGVs conflict when their centres come closer than the safety
+distance in the plane at some instant of the horizon (issue 14; the rule and why it is on
+centres: :mod:`.clearance`). Each candidate claims, at every step t ≥ 1, the lane ball of
+radius r around its cell and the cell cliques of its cell, and for every move between steps
+t and t+1 (a hold included) the move cliques of that move; a resource claimed by candidates
+of two or more AGVs is contested. Contested resources give the ILP's cliques
+(Σ_{a ∈ R} q_a ≤ 1) and the QUBO's conflicting pairs, never by comparing all pairs of AGVs.
+Beyond the paper, each merge or crossing node's approach is one more resource per step (see
+:mod:`.problem`).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .cells import CellGraph
+from .clearance import plane_conflicts
 from .types import PlanningConfig
 
 
@@ -38,27 +42,34 @@ class UnsafeSnapshotError(ValueError):
         )
 
 
-def check_separated(cells: CellGraph, start: np.ndarray, radius: int,
+def check_separated(cells: CellGraph, start: np.ndarray, safety_distance_m: float,
                     agv_ids: tuple[str, ...]) -> None:
-    """Raise if two AGVs' footprints (balls of ``radius`` cells) overlap at t = 0.
+    """Raise if two AGVs' centres are closer than ``safety_distance_m`` in the plane at
+    t = 0 (then holding in place is not safe either).
 
     Args:
         start: ``(n,)`` cell of each AGV.
 
     Raises:
-        UnsafeSnapshotError: naming every pair of AGVs that overlap.
+        UnsafeSnapshotError: naming every pair of AGVs that are too close.
     """
-    ptr, idx = cells.balls(radius)
+    rule = plane_conflicts(cells, safety_distance_m)
+    ptr, idx = rule.near_ptr, rule.near_idx
     sizes = ptr[start + 1] - ptr[start]
     agv = np.repeat(np.arange(len(start)), sizes)
-    cell = idx[np.repeat(ptr[start], sizes) + np.arange(len(agv))
-               - np.repeat(np.cumsum(sizes) - sizes, sizes)]
-    order = np.argsort(cell, kind="stable")
-    cell, agv = cell[order], agv[order]
-    same = np.flatnonzero(cell[1:] == cell[:-1])
+    offs = np.arange(len(agv)) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    near = idx[np.repeat(ptr[start], sizes) + offs]  # cells too near each AGV
+    at = np.full(cells.num_cells, -1, dtype=np.int64)
+    order = np.argsort(start, kind="stable")
+    at[start[order]] = order  # one AGV per cell; two on one cell are found below
     bad: set[tuple[int, int]] = set()
-    for k in same:  # only where two footprints overlap: none in a safe snapshot
-        i, j = int(agv[k]), int(agv[k + 1])
+    other = at[near]
+    for k in np.flatnonzero((other >= 0) & (other != agv)):  # none in a safe snapshot
+        i, j = int(agv[k]), int(other[k])
+        bad.add((min(i, j), max(i, j)))
+    s = start[order]
+    for k in np.flatnonzero(s[1:] == s[:-1]):  # two AGVs on one cell
+        i, j = int(order[k]), int(order[k + 1])
         bad.add((min(i, j), max(i, j)))
     if bad:
         raise UnsafeSnapshotError(
@@ -118,24 +129,44 @@ def build_conflicts(cells: CellGraph, config: PlanningConfig, positions: np.ndar
     return ConflictIndex(conflicts, res_ptr, res_cand, crowded)
 
 
+def _expand(ptr: np.ndarray, idx: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``(k, members)``: for each ``rows[k]``, every entry of its CSR row."""
+    sizes = ptr[rows + 1] - ptr[rows]
+    k = np.repeat(np.arange(len(rows)), sizes)
+    offs = np.arange(len(k)) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    return k, idx[np.repeat(ptr[rows], sizes) + offs]
+
+
 def _resource_claims(cells: CellGraph, config: PlanningConfig, positions: np.ndarray,
                      agv_ptr: np.ndarray) -> tuple[list, list, int]:
     """``(cand_list, key_list, crowded_zones)``: (candidate, resource key) for every step
-    t = 1..K: footprint cells, then merge zones, then (zero radius) lane steps."""
+    t = 1..K (lane balls, cell cliques, merge zones) and every move t−1 → t (move
+    cliques)."""
     K, N = config.horizon_steps, cells.num_cells
-    A = len(positions)
-    ptr, idx = cells.balls(config.footprint_radius)
-    # (candidate, resource key) for every step t = 1..K and every footprint cell.
+    rule = plane_conflicts(cells, config.safety_distance_m)
+    ptr, idx = cells.balls(rule.ball_radius)
     cand_list, key_list = [], []
     for t in range(1, K + 1):
-        c = positions[:, t]
-        sizes = ptr[c + 1] - ptr[c]
-        cand = np.repeat(np.arange(A), sizes)
-        starts = np.repeat(ptr[c], sizes)
-        offs = np.arange(len(cand)) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+        cand, cell = _expand(ptr, idx, positions[:, t])
         cand_list.append(cand)
-        key_list.append(t * N + idx[starts + offs])
+        key_list.append(t * N + cell)
     base = (K + 1) * N
+    if rule.cell_cliques:
+        C = rule.cell_cliques
+        for t in range(1, K + 1):
+            cand, q = _expand(rule.cell_ptr, rule.cell_clique, positions[:, t])
+            cand_list.append(cand)
+            key_list.append(base + t * C + q)
+        base += (K + 1) * C
+    if rule.move_cliques:
+        C = rule.move_cliques
+        for t in range(1, K + 1):
+            m = rule.move_index(positions[:, t - 1], positions[:, t], N)
+            ok = np.flatnonzero(m >= 0)
+            k, q = _expand(rule.move_ptr, rule.move_clique, m[ok])
+            cand_list.append(ok[k])
+            key_list.append(base + t * C + q)
+        base += (K + 1) * C
     crowded_zones = 0
     if config.merge_zones:
         # Cell → zones (CSR), then drop zones already shared at t = 0.
@@ -145,25 +176,11 @@ def _resource_claims(cells: CellGraph, config: PlanningConfig, positions: np.nda
             start) else np.empty(0, np.int64)
         crowded = np.flatnonzero(np.bincount(z_at0, minlength=Z) > 1)
         for t in range(1, K + 1):
-            c = positions[:, t]
-            sizes = cptr[c + 1] - cptr[c]
-            cand = np.repeat(np.arange(A), sizes)
-            offs = np.arange(len(cand)) - np.repeat(np.cumsum(sizes) - sizes, sizes)
-            z = zz[np.repeat(cptr[c], sizes) + offs]
+            cand, z = _expand(cptr, zz, positions[:, t])
             keep = ~np.isin(z, crowded)
             cand_list.append(cand[keep])
             key_list.append(base + t * Z + z[keep])
-        base += (K + 1) * Z
         crowded_zones = len(crowded)
-    if config.footprint_radius == 0:
-        # With zero-radius footprints, adjacent AGVs may swap cells: add (t, lane step)
-        # resources for every move between t-1 and t.
-        for t in range(1, K + 1):
-            a, b = positions[:, t - 1], positions[:, t]
-            moving = np.nonzero(a != b)[0]
-            lo, hi = np.minimum(a[moving], b[moving]), np.maximum(a[moving], b[moving])
-            cand_list.append(moving)
-            key_list.append(base + (t * N + lo) * N + hi)
     return cand_list, key_list, crowded_zones
 
 

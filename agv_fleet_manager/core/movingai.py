@@ -6,7 +6,17 @@ from pathlib import Path
 
 import networkx as nx
 
-from .plant_model import NodeId, Plant, PlantFileError
+from .plant_model import NodeId, Plant, PlantFileError, PlantParams
+
+#: Vehicles on a MovingAI grid (1 m cells, one cell per 1 s step): bodies 0.5 m x 0.3 m and a
+#: safety distance of 0.7 m between centres in the plane. That is the benchmark's own rule:
+#: at most one AGV per cell (cells are 1 m apart), no swaps (head-on, the centres meet
+#: mid-step), and an AGV may follow another round a corner in the same step (their centres
+#: are 0.71 m apart mid-turn; with 1.0 m that was forbidden and the warehouse's 400-agent
+#: one-shot sum of costs went from 71545 to 88474 with greedy). 0.7 m is above what the
+#: bodies need (half the sum of their diagonals, 0.58 m).
+MOVINGAI_PARAMS = PlantParams(speed_mps=1.0, safety_distance_m=0.7, agv_length_m=0.5,
+                              agv_width_m=0.3)
 
 
 def movingai_node(x: int, y: int) -> NodeId:

@@ -28,7 +28,8 @@ from .plant_model import (
 )
 
 __all__ = ["FleetEntry", "Footprint", "NodeId", "Plant", "PlantFileError", "PlantParams",
-           "Route", "load_movingai_map", "load_plant", "movingai_node", "plant_from_dict"]
+           "Route", "check_fleet_starts", "load_movingai_map", "load_plant", "movingai_node",
+           "plant_from_dict"]
 
 
 def _num(source: str, where: str, value: Any) -> float:
@@ -61,7 +62,7 @@ def _mapping(source: str, where: str, value: Any) -> Mapping:
 
 _TOP_KEYS = {"name", "description", "nodes", "lanes", "stations", "routes", "fleet", "params"}
 _PARAM_KEYS = ("speed_mps", "safety_distance_m", "agv_length_m", "agv_width_m")
-_FLEET_KEYS = {"id", "route", "start", "agv_length_m", "agv_width_m"}
+_FLEET_KEYS = {"id", "route", "start", "start_offset_m", "agv_length_m", "agv_width_m"}
 
 
 def plant_from_dict(data: Any, source: str = "<memory>") -> Plant:
@@ -78,9 +79,9 @@ def plant_from_dict(data: Any, source: str = "<memory>") -> Plant:
         )
     name = str(data.get("name") or Path(source).stem)
     g = _nodes(source, data.get("nodes"))
-    _lanes(source, data.get("lanes"), g)
+    via = _lanes(source, data.get("lanes"), g)
     stations = _stations(source, data.get("stations"), g)
-    routes = _routes(source, data.get("routes"), g)
+    routes = _routes(source, data.get("routes"), g, via)
     fleet = _fleet(source, data.get("fleet"), routes)
     params = _params(source, data.get("params"))
     plant = Plant(
@@ -94,7 +95,8 @@ def plant_from_dict(data: Any, source: str = "<memory>") -> Plant:
         source=source,
     )
     _check_no_hidden_crossings(plant)
-    _check_fleet_can_be_safe(plant)
+    _check_bodies_fit(plant)
+    _check_start_offsets(plant)
     return plant
 
 
@@ -115,8 +117,20 @@ def _nodes(source: str, items: Any) -> nx.DiGraph:
     return g
 
 
-def _lanes(source: str, items: Any, g: nx.DiGraph) -> None:
-    """The ``lanes`` section: adds each lane (both directions if ``two_way``) to ``g``."""
+def _lanes(source: str, items: Any, g: nx.DiGraph) -> dict[tuple[NodeId, NodeId], tuple]:
+    """The ``lanes`` section: adds each lane (both directions if ``two_way``) to ``g``.
+
+    A one-way lane with ``offset_m`` runs that far to the right of the straight line from its
+    ``from`` node to its ``to`` node (negative: to the left): two opposite lanes between the
+    same nodes with offsets make a double lane. It is built as a lane change out of the node
+    (a lane of ``|offset_m|`` at right angles), the parallel lane between two nodes of its
+    own, ``'<from>~<to>#1'`` and ``'<from>~<to>#2'``, and a lane change back; routes that
+    name the lane go through them.
+
+    Returns:
+        ``(from, to)`` -> the two nodes of its own, for every lane with an offset.
+    """
+    via: dict[tuple[NodeId, NodeId], tuple] = {}
     for i, ln in enumerate(_list(source, "lanes", items)):
         where = f"lanes[{i}]"
         ln = _mapping(source, where, ln)
@@ -135,11 +149,19 @@ def _lanes(source: str, items: Any, g: nx.DiGraph) -> None:
             raise PlantFileError(
                 source, f"{where}.two_way", f"expected true/false, got {two_way!r}"
             )
+        offset = _num(source, f"{where}.offset_m", ln.get("offset_m", 0.0))
+        if offset and two_way:
+            raise PlantFileError(
+                source, f"{where}.offset_m", f"{offset} m on a two-way lane (one track for "
+                "both directions); give each direction a one-way lane of its own with an offset")
         pairs = [(u, v), (v, u)] if two_way else [(u, v)]
         for a, b in pairs:
-            if g.has_edge(a, b):
+            if g.has_edge(a, b) or (a, b) in via:
                 raise PlantFileError(source, where, f"duplicate lane {a!r} -> {b!r}")
-            g.add_edge(a, b, length_m=length)
+            if offset:
+                via[(a, b)] = _offset_lane(source, where, g, a, b, offset, length)
+            else:
+                g.add_edge(a, b, length_m=length)
     if g.number_of_edges() == 0:
         raise PlantFileError(source, "lanes", "the plant has no lanes")
     for u, v in g.edges:
@@ -147,6 +169,26 @@ def _lanes(source: str, items: Any, g: nx.DiGraph) -> None:
             raise PlantFileError(
                 source, "lanes", f"the two directions of aisle {u!r} <-> {v!r} differ in length"
             )
+    return via
+
+
+def _offset_lane(source: str, where: str, g: nx.DiGraph, u: NodeId, v: NodeId, offset: float,
+                 length: float) -> tuple[NodeId, NodeId]:
+    """Nodes and lanes of lane ``u -> v`` run ``offset`` m to its right (see :func:`_lanes`)."""
+    (ux, uy), (vx, vy) = (g.nodes[u]["x"], g.nodes[u]["y"]), (g.nodes[v]["x"], g.nodes[v]["y"])
+    d = math.hypot(vx - ux, vy - uy)
+    nx_, ny_ = (vy - uy) / d * offset, -(vx - ux) / d * offset  # right of u -> v, scaled
+    a, b = f"{u}~{v}#1", f"{u}~{v}#2"
+    for n in (a, b):
+        if n in g:
+            raise PlantFileError(source, f"{where}.offset_m", f"node id {n!r} (the offset "
+                                 "lane's own) is taken; rename that node")
+    g.add_node(a, x=ux + nx_, y=uy + ny_)
+    g.add_node(b, x=vx + nx_, y=vy + ny_)
+    g.add_edge(u, a, length_m=abs(offset))
+    g.add_edge(a, b, length_m=length)
+    g.add_edge(b, v, length_m=abs(offset))
+    return a, b
 
 
 def _lane_length(source: str, where: str, ln: Mapping, g: nx.DiGraph, u: NodeId, v: NodeId
@@ -187,8 +229,11 @@ def _stations(source: str, items: Any, g: nx.DiGraph) -> dict[str, NodeId]:
     return stations
 
 
-def _routes(source: str, items: Any, g: nx.DiGraph) -> dict[str, Route]:
-    """The ``routes`` section: route id → :class:`Route`, every hop along a lane."""
+def _routes(source: str, items: Any, g: nx.DiGraph,
+            via: Mapping[tuple[NodeId, NodeId], tuple] | None = None) -> dict[str, Route]:
+    """The ``routes`` section: route id → :class:`Route`, every hop along a lane (a lane with
+    an offset: through its own nodes, which the route's ``nodes`` then include)."""
+    via = via or {}
     routes: dict[str, Route] = {}
     for i, rt in enumerate(_list(source, "routes", items, required=False)):
         where = f"routes[{i}]"
@@ -211,11 +256,14 @@ def _routes(source: str, items: Any, g: nx.DiGraph) -> dict[str, Route]:
                 raise PlantFileError(source, f"{where}.nodes[{j}]", f"unknown node {n!r}")
         hops = list(zip(nodes, nodes[1:] + (nodes[:1] if loop else ())))
         for j, (a, b) in enumerate(hops):
-            if not g.has_edge(a, b):
+            if not g.has_edge(a, b) and (a, b) not in via:
                 raise PlantFileError(
                     source, f"{where}.nodes[{j}]", f"no lane from {a!r} to {b!r} on route {rid!r}"
                 )
-        routes[rid] = Route(rid, nodes, loop, priority)
+        full = [nodes[0]]
+        for a, b in hops:
+            full += [*via.get((a, b), ()), b]
+        routes[rid] = Route(rid, tuple(full[:-1] if loop else full), loop, priority)
     return routes
 
 
@@ -250,7 +298,10 @@ def _fleet(source: str, items: Any, routes: Mapping[str, Route]) -> tuple[FleetE
                 size[key] = _num(source, f"{where}.{key}", fe[key])
                 if size[key] <= 0:
                     raise PlantFileError(source, f"{where}.{key}", f"must be > 0, got {fe[key]}")
-        fleet.append(FleetEntry(aid, rid, start, **size))
+        offset = _num(source, f"{where}.start_offset_m", fe.get("start_offset_m", 0.0))
+        if offset < 0:
+            raise PlantFileError(source, f"{where}.start_offset_m", f"must be >= 0, got {offset}")
+        fleet.append(FleetEntry(aid, rid, start, **size, start_offset_m=offset))
     return tuple(fleet)
 
 
@@ -339,50 +390,73 @@ def _check_no_hidden_crossings(plant: Plant) -> None:
                     )
 
 
-def _check_fleet_can_be_safe(plant: Plant) -> None:
-    """Refuse a fleet that cannot be safe as written: a safety distance below what the bodies
-    need (:func:`~.plant_model.required_centre_distance`, for the two largest bodies, the
-    ``params`` body counted twice since AGVs outside the fleet section have it), two AGVs
-    on one start node, or two starts closer than the safety distance in the plane."""
+def _check_bodies_fit(plant: Plant) -> None:
+    """Refuse a safety distance below what the bodies need
+    (:func:`~.plant_model.required_centre_distance`, for the two largest bodies; the
+    ``params`` body counts twice, since AGVs outside the fleet section have it)."""
     src, d = plant.source, plant.params.safety_distance_m
-    bodies = [("params.agv_length_m", plant.params.footprint)] * 2 + [
-        (f"fleet[{i}].agv_length_m", plant.footprint(fe.agv_id))
-        for i, fe in enumerate(plant.fleet)
+    bodies = [("params", plant.params.footprint)] * 2 + [
+        (f"fleet[{i}]", plant.footprint(fe.agv_id)) for i, fe in enumerate(plant.fleet)
         if fe.agv_length_m is not None or fe.agv_width_m is not None]
     bodies.sort(key=lambda b: -b[1].diagonal_m)
-    (where_a, a), (_, b) = bodies[0], bodies[1]
+    (where_a, a), (where_b, b) = bodies[0], bodies[1]
     need = required_centre_distance(a, b)
     if d < need - 1e-9:
         raise PlantFileError(
             src, "params.safety_distance_m",
-            f"{d} m is below the {need:.3f} m between centres that the bodies need: "
-            f"{_size(a)} and {_size(b)} bodies (from {where_a}) can touch at a centre "
-            f"distance under half the sum of their diagonals ({a.diagonal_m:.3f} m, "
+            f"{d} m is below the {need:.3f} m between centres that the bodies need: a "
+            f"{_size(a)} body ({where_a}) and a {_size(b)} body ({where_b}) can touch at a "
+            f"centre distance under half the sum of their diagonals ({a.diagonal_m:.3f} m, "
             f"{b.diagonal_m:.3f} m) when they turn towards each other; raise "
             f"safety_distance_m to at least {need:.3f} m or make the AGVs smaller")
-    first: dict[NodeId, int] = {}
+
+
+def _check_start_offsets(plant: Plant) -> None:
+    """A mid-lane start must lie on the AGV's route: before its end (a loop: within one lap)."""
     for i, fe in enumerate(plant.fleet):
-        if fe.start in first:
-            j = first[fe.start]
+        if fe.start_offset_m <= 0:
+            continue
+        total = sum(plant.graph.edges[u, v]["length_m"]
+                    for u, v in plant.route_hops(fe.route, fe.start))
+        if fe.start_offset_m >= total - 1e-9:
             raise PlantFileError(
-                src, f"fleet[{i}].start",
-                f"AGV {fe.agv_id!r} starts on node {fe.start!r}, the start of AGV "
-                f"{plant.fleet[j].agv_id!r} (fleet[{j}]); give each AGV its own start node")
-        first[fe.start] = i
+                plant.source, f"fleet[{i}].start_offset_m",
+                f"{fe.start_offset_m} m is not on route {fe.route!r} after node {fe.start!r} "
+                f"({total:g} m {'round' if plant.routes[fe.route].loop else 'to its end'}); "
+                "give a smaller offset")
+
+
+def check_fleet_starts(plant: Plant) -> list[PlantFileError]:
+    """Why the plant's fleet cannot start safely (empty when it can): two AGVs on one start
+    node, or two starts closer than the safety distance in the plane (the planner would
+    only ever hold). ``agv-fleet plants check`` reports each as an error; the simulator
+    refuses such a fleet."""
+    src, d = plant.source, plant.params.safety_distance_m
+    out = []
     if len(plant.fleet) < 2:
-        return
+        return out
     from scipy.spatial import cKDTree
 
-    pts = [plant.xy(fe.start) for fe in plant.fleet]
+    def where(fe: FleetEntry) -> str:
+        return f"node {fe.start!r}" + (f" + {fe.start_offset_m:g} m" if fe.start_offset_m
+                                       else "")
+
+    pts = [plant.start_xy(fe) for fe in plant.fleet]
     for j, i in sorted(cKDTree(pts).query_pairs(d)):  # j < i
         gap = math.dist(pts[i], pts[j])
-        if gap < d - 1e-9:
-            a, b = plant.fleet[j], plant.fleet[i]
-            raise PlantFileError(
+        a, b = plant.fleet[j], plant.fleet[i]
+        if gap <= 1e-9:
+            out.append(PlantFileError(
                 src, f"fleet[{i}].start",
-                f"AGV {b.agv_id!r} starts on node {b.start!r}, {gap:.3f} m in the plane from "
-                f"the start {a.start!r} of AGV {a.agv_id!r} (fleet[{j}]), below the safety "
-                f"distance of {d} m between centres; start it elsewhere")
+                f"AGV {b.agv_id!r} starts on {where(b)}, where AGV {a.agv_id!r} (fleet[{j}]) "
+                "starts; give each AGV its own start"))
+        elif gap < d - 1e-9:
+            out.append(PlantFileError(
+                src, f"fleet[{i}].start",
+                f"AGV {b.agv_id!r} starts on {where(b)}, {gap:.3f} m in the plane from the "
+                f"start ({where(a)}) of AGV {a.agv_id!r} (fleet[{j}]), below the safety "
+                f"distance of {d} m between centres; start it elsewhere"))
+    return out
 
 
 def _size(f: Footprint) -> str:

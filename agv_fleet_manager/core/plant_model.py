@@ -65,7 +65,8 @@ def required_centre_distance(a: Footprint, b: Footprint) -> float:
 
 @dataclass(frozen=True)
 class FleetEntry:
-    """An AGV of the plant's default fleet: which route it runs and where it starts, and
+    """An AGV of the plant's default fleet: which route it runs and where it starts
+    (``start_offset_m`` metres along its route after node ``start``: mid-lane), and
     optionally its own body size (else the plant's ``params``)."""
 
     agv_id: str
@@ -73,6 +74,7 @@ class FleetEntry:
     start: NodeId
     agv_length_m: float | None = None
     agv_width_m: float | None = None
+    start_offset_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -139,6 +141,26 @@ class Plant:
                     fp.width_m if fe.agv_length_m is None else DEFAULT_WIDTH_RATIO * length)
                 return Footprint(length, width)
         return fp
+
+    def route_hops(self, route: str, start: NodeId) -> list[tuple[NodeId, NodeId]]:
+        """The lanes of route ``route`` from node ``start`` on (a loop once round)."""
+        r = self.routes[route]
+        k = r.nodes.index(start)
+        nodes = r.nodes[k:] + (r.nodes[:k + 1] if r.loop else ())
+        return list(zip(nodes, nodes[1:]))
+
+    def start_xy(self, entry: FleetEntry) -> tuple[float, float]:
+        """Where AGV ``entry`` starts (m): ``start_offset_m`` along its route after its start
+        node (lanes taken as straight between their nodes)."""
+        left = entry.start_offset_m
+        for u, v in self.route_hops(entry.route, entry.start):
+            length = self.graph.edges[u, v]["length_m"]
+            if left < length - 1e-9 or left <= 1e-9:
+                (ux, uy), (vx, vy) = self.xy(u), self.xy(v)
+                f = left / length
+                return ux + f * (vx - ux), uy + f * (vy - uy)
+            left -= length
+        return self.xy(entry.start)
 
     def physical_lanes(self) -> list[tuple[NodeId, NodeId]]:
         """Undirected physical lanes, each once, as (u, v) with u < v in node order."""

@@ -18,8 +18,11 @@ With detours (issue 7, opt-in: :mod:`.detours`) an AGV also has the prefixes of 
 paths as candidates, weighted by the remaining distance they save; the ILP, QUBO, cliques and
 decomposition are unchanged, they only see more candidates per AGV.
 
-Conflicts come from an index of (t, cell) resources (each candidate claims the footprint ball
-of radius r around its cell at every step t ≥ 1), never from comparing all pairs of AGVs.
+Conflicts come from an index of (t, cell) resources, never from comparing all pairs of AGVs:
+two candidates conflict when their centres come closer than the safety distance in the plane
+at any instant (issue 14; :mod:`.conflicts`, :mod:`.clearance`). Each candidate claims, at
+every step t ≥ 1, the lane ball of radius r around its cell and the plane cliques of its cell
+and of its move since t − 1.
 
 This module holds :class:`RouteProblem`, which ties the parts together: the candidates
 (:mod:`.candidates`), the resource index and conflicts (:mod:`.conflicts`), the ILP, the QUBO
@@ -85,7 +88,7 @@ class RouteProblem:
         self.cand_path = cand.cand_path
         self.has_detours = cand.has_detours
         start = self.positions[self.agv_ptr[:-1], 0] if len(self.agv_ids) else np.empty(0, int)
-        check_separated(cells, start, config.footprint_radius, self.agv_ids)
+        check_separated(cells, start, config.safety_distance_m, self.agv_ids)
         index = build_conflicts(cells, config, self.positions, self.cand_agv, self.agv_ptr)
         self.conflicts = index.conflicts
         self.res_ptr = index.res_ptr

@@ -71,9 +71,10 @@ class PlanningConfig:
 
     @property
     def footprint_radius(self) -> int:
-        """r: an AGV claims every cell within r cells. Footprints of two AGVs overlap exactly
-        when they are at most 2r cells apart, so the separation enforced is (2r+1) cells, the
-        smallest odd number of cells >= the safety distance (exact for the default 1.5 m)."""
+        """The paper's footprint: every cell within r cells along the lanes; two such balls
+        overlap when the cells are at most 2r apart, so (2r+1) cells is the smallest odd
+        number of cells >= the safety distance. The conflict index no longer uses it (it
+        measures in the plane: :mod:`.clearance` picks its own exact ball radius)."""
         return (self.min_separation_cells) // 2
 
 

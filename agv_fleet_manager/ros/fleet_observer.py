@@ -1,21 +1,23 @@
 """What the fleet monitor measures from the AGV states it observes (the demo's and the
 integration tests' independent check).
 
-It shares no code with the planner's conflict index or the plan validator: each reported
-pose is projected onto the nearest physical lane, and the distance between two AGVs is
-measured along the lanes (metres, Dijkstra over plant nodes) and in a straight line.
-States are grouped by stamp (the mock AGVs all report at the same instants under the lockstep
-clock); each group is checked for contact (straight-line distance below the AGV length: a
-collision) and for safety (distance along the lanes below the safety distance).
+It shares no code with the planner's conflict index or the plan validator: safety is
+measured in the plane by :mod:`agv_fleet_manager.sim.measure` (the simulator's own
+measurement): each AGV's body (its footprint from the plant file, facing its reported yaw,
+else its motion, else its lane) is tested against the others'; bodies overlapping is a
+collision, centres closer than the safety distance a safety violation (a near miss). The
+distance along the lanes (each pose projected onto the nearest physical lane, Dijkstra over
+plant nodes) is reported too, for information. States are grouped by stamp (the mock AGVs
+all report at the same instants under the lockstep clock) and each group is checked.
 Working rate is measured per time step ``dt``: an AGV that did not move between two
 consecutive step instants waited that step, at the cell it stood on.
 
-With ``substeps`` > 1, contact is also checked at points between two consecutive checked
-instants (at most ``dt`` apart), moving each AGV in a straight line between its two
-reported positions (the mock AGVs' motion model; what a head-on swap between two reports
-would hide). With goals (one-shot runs), it records when each AGV came to rest at its goal
-for good (the last time it arrived there and stayed), and the first instant at which every
-AGV stood at its goal.
+With ``substeps`` > 1, collisions and near misses are also checked at points between two
+consecutive checked instants (at most ``dt`` apart), moving each AGV in a straight line
+between its two reported positions (the mock AGVs' motion model; what a head-on swap or a
+corner cut between two reports would hide). With goals (one-shot runs), it records when
+each AGV came to rest at its goal for good (the last time it arrived there and stayed), and
+the first instant at which every AGV stood at its goal.
 """
 
 from __future__ import annotations
@@ -30,7 +32,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..core.cells import CellGraph
-from ..core.plant import Plant
+from ..core.plant import Footprint, Plant
+from ..core.plant_model import DEFAULT_WIDTH_RATIO
+from ..sim.measure import PlaneMeter, lane_headings
 
 
 class LaneGeometry:
@@ -94,6 +98,19 @@ def _percentiles(values_s: Sequence[float]) -> dict[str, float]:
 @dataclass
 class _Pending:
     pos: dict[str, tuple[float, float]] = field(default_factory=dict)
+    yaw: dict[str, float] = field(default_factory=dict)
+
+
+def _footprint(plant: Plant, agv_id: str, length_m: float) -> Footprint:
+    """AGV ``agv_id``'s body: its own size from the plant's fleet section, else
+    ``length_m`` long (the plant's width where that is the plant's length, else
+    ``DEFAULT_WIDTH_RATIO`` of it)."""
+    own = next((f for f in plant.fleet if f.agv_id == agv_id), None)
+    if own is not None and (own.agv_length_m is not None or own.agv_width_m is not None):
+        return plant.footprint(agv_id)
+    if abs(length_m - plant.params.agv_length_m) < 1e-12:
+        return plant.params.footprint
+    return Footprint(length_m, DEFAULT_WIDTH_RATIO * length_m)
 
 
 class FleetObserver:
@@ -103,11 +120,12 @@ class FleetObserver:
         plant, cells: the site (cells only to bin waiting time for the waiting-time map).
         agv_ids: the AGVs to watch.
         dt_s: the time step; working rate is counted at multiples of it.
-        safety_distance_m: required distance along lanes.
-        agv_length_m: closer than this in a straight line is a collision.
+        safety_distance_m: required distance between centres in the plane.
+        agv_length_m: the body length of AGVs without their own size in the plant's fleet
+            section (:func:`_footprint`); bodies overlapping is a collision.
         goals: AGV id -> goal position (x, y) in m, for one-shot arrival times (optional).
-        substeps: contact is also checked at ``substeps - 1`` points between consecutive
-            checked instants (1: only at the reported instants).
+        substeps: collisions and near misses are also checked at ``substeps - 1`` points
+            between consecutive checked instants (1: only at the reported instants).
         goal_tolerance_m: an AGV this close to its goal position is there.
     """
 
@@ -117,11 +135,16 @@ class FleetObserver:
                  goal_tolerance_m: float = 0.05):
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
             raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
-        reach = float(safety_distance_m) + float(agv_length_m) + 1.0
+        self.agv_ids = tuple(agv_ids)
+        self.meter = PlaneMeter(safety_distance_m, [_footprint(plant, a, float(agv_length_m))
+                                                    for a in self.agv_ids])
+        self._row = {a: k for k, a in enumerate(self.agv_ids)}  # footprint of each AGV
+        reach = self.meter.reach
         # distances along lanes only matter up to a few times the pairs' straight distance
         self.geo = LaneGeometry(plant, cutoff_m=max(10.0, 3.0 * reach))
         self.cells = cells
-        self.agv_ids = tuple(agv_ids)
+        self._lane_heading = lane_headings(cells)
+        self._heading: dict[str, float] = {}  # each AGV's heading at its last checked instant
         self.dt = float(dt_s)
         self.safety = float(safety_distance_m)
         self.length = float(agv_length_m)
@@ -130,8 +153,9 @@ class FleetObserver:
         self._newest = -math.inf
         self.groups_checked = 0
         self.states = 0
-        self.min_euclid_m = math.inf
-        self.min_lane_m = math.inf
+        self.min_euclid_m = math.inf  # smallest centre distance in the plane
+        self.min_gap_m = math.inf  # smallest clearance between two bodies
+        self.min_lane_m = math.inf  # smallest distance along the lanes (information)
         self.worst: dict | None = None
         self.collisions = 0
         self.safety_violations = 0
@@ -173,9 +197,14 @@ class FleetObserver:
 
     # -- inputs ---------------------------------------------------------------------------
 
-    def add_state(self, agv_id: str, t: float, x: float, y: float) -> None:
+    def add_state(self, agv_id: str, t: float, x: float, y: float,
+                  yaw: float | None = None) -> None:
+        """A reported position (m) at plant time ``t``; ``yaw`` (rad) is the AGV's heading
+        where the report has one (else it is taken from the AGV's motion, or its lane)."""
         if agv_id not in self.steps or not (math.isfinite(x) and math.isfinite(y)):
             return
+        if yaw is not None and not math.isfinite(yaw):
+            yaw = None
         self.states += 1
         self._recent[agv_id].append((round(t, 3), round(x, 3), round(y, 3)))
         key = int(round(t * 1e6))
@@ -188,13 +217,18 @@ class FleetObserver:
             # command): check the instant again only if the AGV is somewhere else now.
             old = last[1].get(agv_id)
             if old is None or abs(old[0] - x) > 1e-9 or abs(old[1] - y) > 1e-9:
-                self._check_group(t, {**last[1], agv_id: (x, y)})
+                self._check_group(t, {**last[1], agv_id: (x, y)},
+                                  {agv_id: yaw} if yaw is not None else {})
             return
-        self._groups.setdefault(key, _Pending()).pos[agv_id] = (x, y)
+        group = self._groups.setdefault(key, _Pending())
+        group.pos[agv_id] = (x, y)
+        if yaw is not None:
+            group.yaw[agv_id] = yaw
         done = [k for k, g in self._groups.items()
                 if len(g.pos) == len(self.agv_ids) or k * 1e-6 < self._newest - 5.0]
         for k in sorted(done):
-            self._check_group(k * 1e-6, self._groups.pop(k).pos)
+            g = self._groups.pop(k)
+            self._check_group(k * 1e-6, g.pos, g.yaw)
 
     def add_status(self, stamp_s: float, cycle: int, backend: str, solve_time_s: float,
                    fallback: str, stale: Sequence[str], message: str = "") -> None:
@@ -219,7 +253,8 @@ class FleetObserver:
 
     def finish(self) -> None:
         for k in sorted(self._groups):
-            self._check_group(k * 1e-6, self._groups.pop(k).pos)
+            g = self._groups.pop(k)
+            self._check_group(k * 1e-6, g.pos, g.yaw)
 
     # -- checks ---------------------------------------------------------------------------
 
@@ -263,9 +298,54 @@ class FleetObserver:
             c, _ = self.cells.nearest_cell(x, y)
             self.waiting_s_per_cell[c] += self.dt
 
+    def _headings(self, pos: dict[str, tuple[float, float]], yaw: Mapping[str, float]
+                  ) -> dict[str, float]:
+        """Each AGV's heading now: its reported yaw, else along its motion since the last
+        checked instant, else as then, else along its lane."""
+        prev = self._prev_group[1] if self._prev_group is not None else {}
+        out = {}
+        for a, (x, y) in pos.items():
+            if a in yaw:
+                out[a] = float(yaw[a])
+                continue
+            p = prev.get(a)
+            if p is not None and math.hypot(x - p[0], y - p[1]) > 1e-6:
+                out[a] = math.atan2(y - p[1], x - p[0])
+            elif a in self._heading:
+                out[a] = self._heading[a]
+            else:
+                out[a] = float(self._lane_heading[self.cells.nearest_cell(x, y)[0]])
+        return out
+
+    def _measure(self, ids: list[str], xy: np.ndarray, heading: np.ndarray, contact_now: set,
+                 unsafe_now: set, detail: dict, extra: dict) -> None:
+        """One instant through the plane meter: pairs in contact or too near, with detail."""
+        m = self.meter.measure(xy, heading, np.array([self._row[a] for a in ids]))
+        self.min_euclid_m = min(self.min_euclid_m, m.min_centre_m)
+        self.min_gap_m = min(self.min_gap_m, m.min_gap_m)
+        for (i, j), d_c in m.centre_m.items():
+            pair = (ids[i], ids[j])
+            if self.worst is None or d_c < self.worst["euclid_m"]:
+                self.worst = {"t": extra.get("t", extra.get("t_between")), "agvs": list(pair),
+                              "euclid_m": d_c, "gap_m": m.gap_m[(i, j)]}
+            if (i, j) not in m.contact and (i, j) not in m.near:
+                continue
+            if (i, j) in m.contact:
+                contact_now.add(pair)
+            if (i, j) in m.near:
+                unsafe_now.add(pair)
+            if pair not in detail:
+                detail[pair] = {
+                    **extra, "euclid_m": round(d_c, 4), "gap_m": round(m.gap_m[(i, j)], 4),
+                    "pos": {ids[i]: tuple(xy[i]), ids[j]: tuple(xy[j])},
+                    "history": {x: list(self._recent[x]) for x in pair},
+                    "commands": {x: list(self._recent_cmds[x]) for x in pair}}
+
     def _check_between(self, t: float, pos: dict[str, tuple[float, float]],
-                       contact_now: set, detail: dict) -> None:
-        """Contact at the substeps between the previous checked instant and ``t``."""
+                       heading: dict[str, float], contact_now: set, unsafe_now: set,
+                       detail: dict) -> None:
+        """Collisions and near misses at the substeps between the previous checked instant
+        and ``t``."""
         prev = self._prev_group
         if self.substeps < 2 or prev is None or not 0 < t - prev[0] <= self.dt + 1e-6:
             return
@@ -274,31 +354,24 @@ class FleetObserver:
             return
         a = np.array([prev[1][i] for i in ids])
         b = np.array([pos[i] for i in ids])
+        h = np.array([heading[i] for i in ids])
         for k in range(1, self.substeps):
             f = k / self.substeps
-            p = a + f * (b - a)
-            for i, j in sorted(cKDTree(p).query_pairs(self.length)):
-                d_e = float(np.hypot(*(p[i] - p[j])))
-                self.min_euclid_m = min(self.min_euclid_m, d_e)
-                if d_e < self.length - 1e-9:
-                    pair = (ids[i], ids[j])
-                    if pair not in contact_now:
-                        contact_now.add(pair)
-                        detail[pair] = {
-                            "interpolated": True, "t_between": round(prev[0] + f * (
-                                t - prev[0]), 6), "euclid_m": round(d_e, 4),
-                            "pos": {ids[i]: tuple(p[i]), ids[j]: tuple(p[j])},
-                            "history": {x: list(self._recent[x]) for x in pair},
-                            "commands": {x: list(self._recent_cmds[x]) for x in pair}}
+            self._measure(ids, a + f * (b - a), h, contact_now, unsafe_now, detail,
+                          {"interpolated": True,
+                           "t_between": round(prev[0] + f * (t - prev[0]), 6)})
 
-    def _check_group(self, t: float, pos: dict[str, tuple[float, float]]) -> None:
+    def _check_group(self, t: float, pos: dict[str, tuple[float, float]],
+                     yaw: Mapping[str, float] | None = None) -> None:
         self.groups_checked += 1
         ids = sorted(pos)
         contact_now, unsafe_now = set(), set()
         detail = {}
-        self._check_between(t, pos, contact_now, detail)
+        heading = self._headings(pos, yaw or {})
+        self._check_between(t, pos, heading, contact_now, unsafe_now, detail)
         between = set(contact_now)
         self._prev_group = (t, pos)
+        self._heading.update(heading)
         key = int(round(t * 1e6))
         if self._last_checked is None or key >= self._last_checked[0]:
             self._last_checked = (key, pos)
@@ -306,28 +379,16 @@ class FleetObserver:
                 and all(self._at_goal(a, *pos[a]) for a in ids):
             self.all_at_goal_s = t
         pts = np.array([pos[a] for a in ids]) if ids else np.zeros((0, 2))
-        # pairs farther apart in a straight line cannot be closer along the lanes
-        near = sorted(cKDTree(pts).query_pairs(self._reach)) if len(ids) > 1 else []
+        self._measure(ids, pts, np.array([heading[a] for a in ids]), contact_now,
+                      unsafe_now, detail, {"t": t})
+        # along the lanes, for information: never shorter than in the plane
+        near = sorted(cKDTree(pts).query_pairs(self.meter.reach)) if len(ids) > 1 else []
         for i, j in near:
             a, b = ids[i], ids[j]
-            (xa, ya), (xb, yb) = pos[a], pos[b]
-            d_e = math.hypot(xa - xb, ya - yb)
             d_l = self.geo.distance(self._locate(pos[a])[:2], self._locate(pos[b])[:2])
-            self.min_euclid_m = min(self.min_euclid_m, d_e)
-            if d_l < self.min_lane_m:
-                self.min_lane_m = d_l
-                self.worst = {"t": t, "agvs": [a, b], "lane_m": d_l, "euclid_m": d_e}
-            if d_e < self.length - 1e-9:
-                contact_now.add((a, b))
-            if d_l < self.safety - 1e-6:
-                unsafe_now.add((a, b))
-            if d_l < self.safety - 1e-6 or d_e < self.length - 1e-9:
-                detail[(a, b)] = {
-                    "lane_m": round(d_l, 4), "euclid_m": round(d_e, 4),
-                    "pos": {a: pos[a], b: pos[b]},
-                    "history": {a: list(self._recent[a]), b: list(self._recent[b])},
-                    "commands": {a: list(self._recent_cmds[a]),
-                                 b: list(self._recent_cmds[b])}}
+            self.min_lane_m = min(self.min_lane_m, d_l)
+            if (a, b) in detail and "lane_m" not in detail[(a, b)]:
+                detail[(a, b)]["lane_m"] = round(d_l, 4)
         for pair in sorted(contact_now - self._contact):
             self.collisions += 1
             self.interpolated_collisions += pair in between
@@ -359,6 +420,7 @@ class FleetObserver:
             "safety_violations": self.safety_violations,
             "violations": self.violations[:20],
             "min_euclid_m": self.min_euclid_m if math.isfinite(self.min_euclid_m) else None,
+            "min_gap_m": self.min_gap_m if math.isfinite(self.min_gap_m) else None,
             "min_lane_m": self.min_lane_m if math.isfinite(self.min_lane_m) else None,
             "worst_pair": self.worst,
             "states": self.states,

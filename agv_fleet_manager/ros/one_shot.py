@@ -14,6 +14,7 @@ import time
 from collections.abc import Mapping
 from pathlib import Path
 
+from ..core.movingai import MOVINGAI_PARAMS as _MAI
 from .processes import (
     Fleet,
     JsonLines,
@@ -28,10 +29,10 @@ from .processes import (
     wait_event,
 )
 
-#: Vehicle parameters of a MovingAI grid as an AGV plant (as benchmarks/movingai.py sets
-#: them): one 1 m cell per 1 s step, at most one AGV per cell, AGV length 0.5 m so that an
-#: AGV may enter a cell another is leaving at right angles.
-MOVINGAI_PARAMS = {"speed_mps": 1.0, "safety_distance_m": 1.0, "agv_length_m": 0.5}
+#: Vehicle parameters of a MovingAI grid as an AGV plant (those of benchmarks/movingai.py,
+#: :data:`~agv_fleet_manager.core.movingai.MOVINGAI_PARAMS`).
+MOVINGAI_PARAMS = {"speed_mps": _MAI.speed_mps, "safety_distance_m": _MAI.safety_distance_m,
+                   "agv_length_m": _MAI.agv_length_m, "agv_width_m": _MAI.agv_width_m}
 
 
 def write_grid_plant(map_path: str | Path, out_path: str | Path, station_nodes=(),

@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core import AgvSnapshot, FleetSnapshot, RouteDatabase, plant_from_dict
+from ..core.clearance import plane_conflicts
 
 
 def ring_grid_plant(cols: int, rows: int, spacing_m: float = 10.0):
@@ -48,7 +49,8 @@ def loop_snapshot(cells, config, n_agvs: int, seed: int, follow: float = 0.5,
     db = RouteDatabase(cells)
     loops = [db.loop(r) for r in sorted(cells.plant.routes)]
     lens = np.array([len(lp) for lp in loops], dtype=float)
-    ptr, idx = cells.balls(config.footprint_radius)
+    rule = plane_conflicts(cells, config.safety_distance_m)
+    ptr, idx = rule.near_ptr, rule.near_idx  # cells too near in the plane: one AGV each
     look = config.horizon_steps + int(round(config.follower_lookahead_m
                                             / config.cell_length_m)) + 1
     taken: set[int] = set()
@@ -63,11 +65,10 @@ def loop_snapshot(cells, config, n_agvs: int, seed: int, follow: float = 0.5,
             r = int(rng.choice(len(loops), p=lens / lens.sum()))
             k = int(rng.integers(len(loops[r])))
         c = loops[r][k]
-        ball = set(idx[ptr[c]:ptr[c + 1]].tolist())
-        if ball & taken:
+        if taken.intersection(idx[ptr[c]:ptr[c + 1]].tolist()):
             prev = None
             continue
-        taken |= ball
+        taken.add(c)
         loop = loops[r]
         agvs.append(AgvSnapshot(f"agv{len(agvs):03d}",
                                 tuple(loop[(k + j) % len(loop)] for j in range(look)),

@@ -5,9 +5,10 @@ deadlocks, throughput, planning latency). All planning and coordination is the
 :class:`~agv_fleet_manager.control.fleet.FleetManager`'s, which the simulator drives exactly
 as the ROS ``planner`` node and bag replay do.
 
-Safety is measured independently of the planner: at every sub-step the AGVs are moved
-linearly between cells, nearby pairs are found with a k-d tree, and their Euclidean distance
-(physical contact) and distance along the lanes (safety distance) are checked.
+Safety is measured independently of the planner and its validator (:mod:`.measure`): at
+every sub-step the AGVs are moved linearly between cells, facing their motion, and each
+nearby pair is checked in the plane: bodies overlapping is a collision, centres closer than
+the safety distance a near miss; the smallest centre distance and body gap are reported.
 """
 
 from __future__ import annotations
@@ -18,16 +19,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ..control.detours import DetourPolicy
 from ..control.fleet import FleetManager
 from ..control.tasks import OneShot, RandomGoals, TaskSource
 from ..core.cells import CellGraph
-from ..core.plant import Plant
+from ..core.plant import Footprint, Plant, check_fleet_starts
 from ..core.routes import RouteDatabase
 from ..core.types import FleetSnapshot, PlanningConfig
-from ..core.validator import PlanValidator
+from .measure import PlaneMeter, lane_headings, moving_headings
 
 __all__ = ["OneShot", "RandomGoals", "SimResult", "Simulator", "TaskSource"]
 
@@ -44,10 +44,10 @@ class SimResult:
     tasks_done: int
     throughput_tasks_per_h: float
     distance_m: float
-    collisions: int
-    near_misses: int
+    collisions: int  # episodes of two bodies overlapping
+    near_misses: int  # episodes of two centres closer than the safety distance
     deadlocks: int
-    min_distance_m: float
+    min_distance_m: float  # smallest centre distance in the plane (m)
     latency_ms: dict[str, float]
     cycles: int
     fallbacks: int
@@ -55,6 +55,8 @@ class SimResult:
     wall_s: float
     waiting_s_per_cell: np.ndarray = field(repr=False, default=None)
     per_agv_waiting_rate: dict[str, float] = field(default_factory=dict)
+    min_gap_m: float = math.inf  # smallest clearance between two bodies in the plane (m)
+    safety_distance_m: float = 0.0  # the one near misses are measured against (m)
 
     def as_dict(self) -> dict:
         return {
@@ -70,6 +72,8 @@ class SimResult:
             "near_misses": self.near_misses,
             "deadlocks": self.deadlocks,
             "min_distance_m": round(self.min_distance_m, 3),
+            "min_gap_m": round(self.min_gap_m, 3),
+            "safety_distance_m": self.safety_distance_m,
             "latency_ms": {k: round(v, 3) for k, v in self.latency_ms.items()},
             "cycles": self.cycles,
             "fallbacks": self.fallbacks,
@@ -80,46 +84,51 @@ class SimResult:
 
 
 class SafetyMeter:
-    """The simulator's own safety measurement (shares nothing with the planner's validator
-    but the lane distance): contacts and near misses, counted once per episode of a pair."""
+    """The simulator's own safety measurement in the plane (:class:`.measure.PlaneMeter`;
+    nothing shared with the planner or its validator): collisions (bodies overlap) and near
+    misses (centres closer than the safety distance) at ``substeps`` points of every step,
+    each counted once per episode of a pair.
 
-    def __init__(self, cells: CellGraph, config: PlanningConfig, agv_length_m: float,
-                 substeps: int):
+    Args:
+        footprints: each AGV's body, in the fleet's order.
+    """
+
+    def __init__(self, cells: CellGraph, config: PlanningConfig,
+                 footprints: list[Footprint], substeps: int):
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+            raise ValueError(f"substeps must be an integer >= 1, got {substeps!r}")
         self.cells, self.config, self.substeps = cells, config, substeps
-        self.agv_length = agv_length_m
-        self.lanes = PlanValidator(cells, config.safety_distance_m, config.speed_mps,
-                                   config.dt_s)
+        self.meter = PlaneMeter(config.safety_distance_m, footprints)
+        self._lane_heading = lane_headings(cells)
+        self._heading: np.ndarray | None = None  # each AGV's heading after the last step
 
-    def check(self, prev, new, in_contact, in_near):
-        """Collisions (bodies touch: Euclidean < AGV length) and near misses (closer than the
-        safety distance along the lanes), counted once per episode of a pair."""
+    def check(self, prev, new, in_contact, in_near) -> tuple[int, int, float, float]:
+        """One step from cells ``prev`` to ``new``: ``(new collisions, new near misses,
+        smallest centre distance, smallest body gap)`` (m; inf when nobody came near).
+        ``in_contact`` and ``in_near`` hold the pairs of the ongoing episodes."""
         xy = self.cells.xy
         a, b = xy[prev], xy[new]
-        collisions = near = 0
-        min_d = math.inf
+        first = self._heading is None
+        if first:
+            self._heading = self._lane_heading[prev]
+        heading = moving_headings(a, b, self._heading)
         contact_now: set[tuple[int, int]] = set()
         near_now: set[tuple[int, int]] = set()
-        reach = max(self.config.safety_distance_m, self.agv_length) + 2 * self.cells.cell_length_m
-        for k in range(1, self.substeps + 1):
+        min_d = min_gap = math.inf
+        for k in range(0 if first else 1, self.substeps + 1):
             f = k / self.substeps
-            p = a + f * (b - a)
-            for i, j in cKDTree(p).query_pairs(reach):
-                d_e = float(np.hypot(*(p[i] - p[j])))
-                min_d = min(min_d, d_e)
-                key = (i, j)
-                if d_e < self.agv_length - 1e-9:
-                    contact_now.add(key)
-                if k == self.substeps:
-                    d_l = self.lanes.lane_distance(int(new[i]), int(new[j]))
-                    if d_l < self.config.safety_distance_m - 1e-6:
-                        near_now.add(key)
-        collisions += len(contact_now - in_contact)
-        near += len(near_now - in_near)
+            m = self.meter.measure(a + f * (b - a), heading if k else self._heading)
+            contact_now |= m.contact
+            near_now |= m.near
+            min_d, min_gap = min(min_d, m.min_centre_m), min(min_gap, m.min_gap_m)
+        self._heading = heading
+        collisions = len(contact_now - in_contact)
+        near = len(near_now - in_near)
         in_contact.clear()
         in_contact.update(contact_now)
         in_near.clear()
         in_near.update(near_now)
-        return collisions, near, min_d
+        return collisions, near, min_d, min_gap
 
 
 @dataclass
@@ -140,6 +149,7 @@ class _Tally:
     near: int = 0
     deadlocks: int = 0
     min_d: float = math.inf
+    min_gap: float = math.inf
     fallbacks: int = 0
     rejections: int = 0
     latencies: list = field(default_factory=list)
@@ -183,6 +193,9 @@ class Simulator:
             raise ValueError("give both 'starts' and 'tasks', or neither (loop fleet)")
         if starts is None and not plant.fleet:
             raise ValueError(f"plant {plant.name!r} has no 'fleet' section to simulate")
+        unsafe = check_fleet_starts(plant) if starts is None else []
+        if unsafe:
+            raise ValueError(f"{unsafe[0]} (the fleet cannot start safely)")
         self.plant, self.cells, self.config, self.controller = plant, cells, config, controller
         self.deadlock_timeout_s = deadlock_timeout_s
         ids = list(starts) if starts is not None else [f.agv_id for f in plant.fleet]
@@ -195,9 +208,12 @@ class Simulator:
         for i, fe in enumerate(plant.fleet if starts is None else ()):
             self.manager.place_on_route(fe.agv_id, fe.route, fe.start)
             v = self.manager.vehicles[i]
+            if fe.start_offset_m:  # mid-lane: that many cells further along its route
+                v.advance(cells.cells_along(plant.route_hops(fe.route, fe.start),
+                                            fe.start_offset_m))
             if v.loop:
                 self._loop_len[i] = len(v.path)
-        self.safety = SafetyMeter(cells, config, plant.params.agv_length_m, substeps)
+        self.safety = SafetyMeter(cells, config, [plant.footprint(i) for i in ids], substeps)
 
     # What the fleet manager knows, for reports and tests.
     @property
@@ -272,10 +288,11 @@ class Simulator:
             t.stalled |= new_stall
             t.busy_steps += int(busy.sum())
             t.busy_agv += busy
-            c, nr, md = self.safety.check(prev, new, t.in_contact, t.in_near)
+            c, nr, md, mg = self.safety.check(prev, new, t.in_contact, t.in_near)
             t.collisions += c
             t.near += nr
             t.min_d = min(t.min_d, md)
+            t.min_gap = min(t.min_gap, mg)
             step += 1
         return step
 
@@ -309,4 +326,6 @@ class Simulator:
             waiting_s_per_cell=t.wait_cell,
             per_agv_waiting_rate={a.agv_id: float(w / max(b, 1))
                                   for a, w, b in zip(self.agvs, t.waiting_steps, t.busy_agv)},
+            min_gap_m=t.min_gap,
+            safety_distance_m=self.config.safety_distance_m,
         )

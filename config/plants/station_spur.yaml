@@ -16,7 +16,8 @@
 # the first one and the way out. Other lanes are one-way, 10 m. 2 + 3 AGVs.
 name: station_spur
 description: Two loops serving stations at the ends of 8 m dead-end spurs
-params: {speed_mps: 0.5, safety_distance_m: 1.5, agv_length_m: 1.0}
+# safety_distance_m: between AGV centres in the plane; bodies agv_length_m x agv_width_m
+params: {speed_mps: 0.5, safety_distance_m: 1.5, agv_length_m: 1.0, agv_width_m: 0.6}
 nodes:
   - {id: n0, x: 0, y: 0}
   - {id: n1, x: 10, y: 0}

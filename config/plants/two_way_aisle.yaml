@@ -12,7 +12,8 @@
 # lanes are one-way, 10 m. 3 AGVs per loop.
 name: two_way_aisle
 description: Two counter-clockwise loops sharing a 10 m two-way single-lane aisle
-params: {speed_mps: 0.5, safety_distance_m: 1.5, agv_length_m: 1.0}
+# safety_distance_m: between AGV centres in the plane; bodies agv_length_m x agv_width_m
+params: {speed_mps: 0.5, safety_distance_m: 1.5, agv_length_m: 1.0, agv_width_m: 0.6}
 nodes:
   - {id: w0, x: 0, y: 0}
   - {id: a, x: 10, y: 0}
