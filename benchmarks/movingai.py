@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 import time
 from pathlib import Path
@@ -41,7 +40,7 @@ from agv_fleet_manager.core import CellGraph, PlanningConfig  # noqa: E402
 from agv_fleet_manager.core.movingai import MOVINGAI_PARAMS, load_movingai_map  # noqa: E402
 from agv_fleet_manager.sim.scenarios import load_scen  # noqa: E402
 from agv_fleet_manager.sim.simulator import OneShot, RandomGoals, Simulator  # noqa: E402
-from benchmarks.common import machine  # noqa: E402
+from benchmarks.common import machine, write_json  # noqa: E402
 
 
 def movingai_config(horizon_steps: int, period_steps: int) -> PlanningConfig:
@@ -181,10 +180,7 @@ def main(argv=None):
           f"{r['unresolved_deadlocks']}, wall {r['wall_s']} s, latency p50 "
           f"{r['latency_ms']['p50']:.1f} ms p99 {r['latency_ms']['p99']:.1f} ms, maneuvers "
           f"{r['maneuvers']['started']} (search max {r['maneuvers']['search_s_max']:.2f} s)")
-    out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(r, indent=2) + "\n")
-    print(f"wrote {out}")
+    print(f"wrote {write_json(a.out, r)}")
     return r
 
 

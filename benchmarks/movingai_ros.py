@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import json
 import subprocess
 import sys
 import tempfile
@@ -49,7 +48,7 @@ from agv_fleet_manager.core.movingai import MOVINGAI_PARAMS  # noqa: E402
 from agv_fleet_manager.ros import one_shot  # noqa: E402
 from agv_fleet_manager.sim.scenarios import load_scen  # noqa: E402
 from benchmarks import movingai  # noqa: E402
-from benchmarks.common import machine  # noqa: E402
+from benchmarks.common import machine, write_json  # noqa: E402
 
 
 def source_state() -> dict:
@@ -227,10 +226,7 @@ def main(argv=None):
         print(f"sim_clock: {ros['lockstep_profile']}")
     if not r["source"]["unchanged"]:
         print("note: the package's source changed during the run (see 'source' in the JSON)")
-    out = Path(a.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(r, indent=1) + "\n")
-    print(f"wrote {out}")
+    print(f"wrote {write_json(a.out, r)}")
     return r
 
 
