@@ -251,6 +251,23 @@ def _block_plants(results: Path) -> list[str]:
     return L
 
 
+def _plane_rule_cost(wr: dict, before_json: Path) -> list[str]:
+    """The working rates before / after the plane rule of issue 14 (same commands)."""
+    if not before_json.exists():
+        return []
+    before = json.loads(before_json.read_text())["summary"]
+    rows = [f"| {c} | {before[c]['mean']:.1f} | {s['mean']:.1f} | "
+            f"{s['mean'] - before[c]['mean']:+.1f} |"
+            for c, s in wr["summary"].items() if c in before]
+    return ["### Cost of the plane rule (issue 14)", "",
+            "Mean working rate with separation along lanes only (before issue 14, "
+            f"`{before_json.name}`) and with the safety distance in the plane (now), the same "
+            "commands. Before, the optimising controllers let AGVs come 1.06 m close at 90° "
+            "corners (bodies touched); now every controller keeps 1.5 m between centres in "
+            "the plane.", "", "| controller | along lanes % | in the plane % | change |",
+            "|---|--:|--:|--:|", *rows, ""]
+
+
 def build(results: Path, figures: Path, md: Path) -> str:
     L = ["# Reproducing the paper's results",
          "",
@@ -277,6 +294,7 @@ def build(results: Path, figures: Path, md: Path) -> str:
               *_machine(wr["machine"]),
               *(f"- command: `.venv/bin/python {c}`"
                 for c in wr.get("commands", [wr.get("command")])), ""]
+        L += _plane_rule_cost(wr, results / "working_rates_lane_rule.json")
         maps = sorted(figures.glob("waiting_*.png"))
         if maps:
             L += ["### Waiting-time maps (the paper's Figs. 3-4)", "",
