@@ -203,6 +203,16 @@ class CellGraph:
             return k + j
         return k
 
+    def cell_along(self, hops: Sequence[tuple[NodeId, NodeId]], offset_m: float) -> CellId:
+        """The cell ``offset_m`` metres along the lanes ``hops`` (a mid-lane start).
+
+        Raises:
+            PlantFileError: the offset does not fall on a cell.
+        """
+        k = self.cells_along(hops, offset_m)
+        seq = [self.lane_cells[hops[0]][0]] + [c for h in hops for c in self.lane_cells[h][1:]]
+        return seq[k]
+
     def nearest_cell(self, x: float, y: float) -> tuple[CellId, float]:
         """The cell nearest to (x, y) and its distance (m)."""
         if self._kdtree is None:

@@ -5,7 +5,8 @@ their latest RouteCommand on the plant graph and publish their AgvState at
 
 Subscribes ``/agv/<id>/route_command``; publishes ``/agv/<id>/state`` (also right after each
 command, so the planner sees the effect at once). Start positions: ``start_nodes`` or the
-plant file's fleet section. Run several in one process with ``-p agv_ids:="[agv01, agv02]"``;
+plant file's fleet section (its ``start`` node, ``start_offset_m`` further along its route:
+mid-lane). Run several in one process with ``-p agv_ids:="[agv01, agv02]"``;
 give each process its own node name (``-r __node:=mock_agv_1``).
 
 Under ``use_sim_time`` plant time stands still until the clock starts, and so does the state
@@ -37,15 +38,20 @@ class MockAgvNode(Node):
         self.cfg = cfg
         plant = load_plant(resolve_plant_file(cfg.plant_file))
         cells = CellGraph(plant, plant.params.speed_mps * 1.0)
-        fleet = {f.agv_id: f.start for f in plant.fleet}
-        starts = cfg.start_nodes or tuple(fleet.get(a, "") for a in cfg.agv_ids)
+        fleet = {f.agv_id: f for f in plant.fleet}
+        starts = cfg.start_nodes or tuple(fleet[a].start if a in fleet else ""
+                                          for a in cfg.agv_ids)
         self.agvs: dict[str, MockAgv] = {}
         for a, node in zip(cfg.agv_ids, starts):
             if node not in cells.node_cell:
                 raise ValueError(
                     f"AGV {a!r}: start node {node!r} is not a node of plant {plant.name!r}; "
                     "set parameter 'start_nodes' or add the AGV to the plant's fleet section")
-            self.agvs[a] = MockAgv(a, cells, cells.node_cell[node], plant.params.speed_mps)
+            cell = cells.node_cell[node]
+            fe = fleet.get(a)
+            if not cfg.start_nodes and fe is not None and fe.start_offset_m:  # mid-lane
+                cell = cells.cell_along(plant.route_hops(fe.route, fe.start), fe.start_offset_m)
+            self.agvs[a] = MockAgv(a, cells, cell, plant.params.speed_mps)
         # without rclpy's default QoS-event handlers: fewer entities in every wait set
         quiet_pub = PublisherEventCallbacks(use_default_callbacks=False)
         quiet_sub = SubscriptionEventCallbacks(use_default_callbacks=False)
