@@ -461,8 +461,9 @@ def test_mid_lane_starts():
     assert got[:2] == [(2.0, 0.0), (4.0, 0.0)]
     assert got[2] == pytest.approx(p.start_xy(p.fleet[2]))
     # the ROS mock AGVs start where the simulator does (CellGraph.cell_along)
-    assert [tuple(cells.xy[cells.cell_along(p.route_hops(f.route, f.start), f.start_offset_m)])
-            for f in p.fleet] == pytest.approx(got)
+    starts = [cells.cell_along(p.route_hops(f.route, f.start), f.start_offset_m)
+              for f in p.fleet]
+    assert starts == [v.cell for v in sim.agvs]
     r = sim.run(60)
     assert r.collisions == 0 and r.near_misses == 0 and r.working_rate > 0.5
     # too close in the plane, or off the route, or between cells
