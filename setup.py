@@ -41,6 +41,7 @@ setup(
             "fleet_monitor = agv_fleet_manager.ros.monitor_node:main",
             "bag_recorder = agv_fleet_manager.ros.recorder_node:main",
             "replay_driver = agv_fleet_manager.ros.replay_driver_node:main",
+            "vda5050_bridge = agv_fleet_manager.ros.vda5050_bridge_node:main",
         ],
     },
 )

@@ -122,8 +122,13 @@ def fleet(child_env, tmp_path_factory):
         m = Monitor(mon, f)
         m.wait(lambda: m.watching, STARTUP_S, "the monitor to see every AGV")
         n_sim = len(processes.agv_groups(IDS, 4)) + 3
+        # At most 20x real time: unthrottled, the lockstep clock runs this small fleet at about
+        # 80x, the mock AGVs then publish their 10 Hz states about every millisecond of wall
+        # time, and a state injected by a test can be overwritten in the planner's
+        # best-effort keep-last-5 queue before the planner takes it.
         processes.start_clock(f, child_env, plant=str(PAPER), n_sim_nodes=n_sim, step_s=0.5,
-                         clock_params={"wait_timeout_s": 1.0, "plan_wait_timeout_s": 3.0})
+                              clock_params={"wait_timeout_s": 1.0, "plan_wait_timeout_s": 3.0,
+                                            "max_real_time_factor": 20.0})
         yield m
     finally:
         f.stop()

@@ -1070,3 +1070,70 @@ def test_snapshot_lists_the_inputs_it_was_built_from(tracker, paper_plant, paper
     assert inputs[a][0] == 2.0 and inputs[b][0] == 2.5
     assert all(inputs[c][0] is None for c in ids[2:])
     assert all(inputs[c][1] for c in ids)  # every AGV has its loop task
+
+
+# --- VDA 5050 bridge parameters (issue 16) ---------------------------------------------------
+
+
+def test_bridge_config_defaults_and_yaml_agree():
+    fleet = [f"agv{i:02d}" for i in range(1, 11)]
+    c = rcfg.bridge_config_from_params({}, fleet)
+    assert (c.agv_ids, c.version, c.serials, c.username, c.interface) == (
+        tuple(fleet), "2.1", None, None, None)
+    assert (c.broker_url, c.password_env, c.publish_period_s) == (
+        "mqtt://127.0.0.1:1883", "VDA5050_MQTT_PASSWORD", 0.1)
+    shipped = yaml.safe_load((ROOT / "config/params/vda5050_bridge.yaml").read_text())
+    vals = shipped["vda5050_bridge"]["ros__parameters"]
+    assert rcfg.bridge_config_from_params(vals, fleet) == c
+    defaults = {s.name: s.default for s in rcfg.BRIDGE_PARAMS}
+    assert {k: v for k, v in vals.items()} == {k: defaults[k] for k in vals}
+    assert not any("password" == s.name for s in rcfg.BRIDGE_PARAMS)  # never a parameter
+
+
+def test_bridge_config_takes_version_serials_user_and_tls():
+    c = rcfg.bridge_config_from_params(
+        {"major_version": 3, "manufacturer": "ACME", "serial_numbers": ["SN-1", "SN-2"],
+         "agv_ids": ["agv01", "agv02"], "broker_url": "mqtts://fleet@10.0.0.5",
+         "ca_file": "/ca.crt", "cert_file": "/me.crt", "key_file": "/me.key",
+         "interface_name": "plant7"}, ["agv09"])
+    assert (c.version, c.serials, c.username, c.interface) == (
+        "3.0", {"agv01": "SN-1", "agv02": "SN-2"}, "fleet", "plant7")
+    assert (c.ca_file, c.cert_file, c.key_file) == ("/ca.crt", "/me.crt", "/me.key")
+    assert rcfg.bridge_config_from_params({"username": "ops"}, ["a1"]).username == "ops"
+
+
+@pytest.mark.parametrize("values, words", [
+    ({"broker_url": "http://127.0.0.1"}, ["broker_url", "mqtt://"]),
+    ({"broker_url": "mqtt://fleet:secret@127.0.0.1"}, ["password", "password_file"]),
+    ({"serial_numbers": ["SN-1"]}, ["serial_numbers", "1 entries for 2"]),
+    ({"serial_numbers": ["SN-1", "SN-2"]}, ["manufacturer"]),
+    ({"manufacturer": "AC/ME"}, ["manufacturer", "'/'"]),
+    ({"manufacturer": "ACME", "serial_numbers": ["SN 1", "SN-2"]}, ["agv01", "serialNumber"]),
+    ({"publish_period_s": 0.3}, ["publish_period_s", "divide 1 s"]),
+    ({"major_version": 4}, ["major_version"]),
+    ({"ca_file": "/ca.crt"}, ["ca_file", "mqtts://"]),
+    ({"broker_url": "mqtts://h", "cert_file": "/me.crt"}, ["key_file"]),
+    ({"agv_ids": ["1bad"]}, ["agv_ids", "'1bad'"]),
+])
+def test_bridge_config_refuses_bad_values_naming_them(values, words):
+    with pytest.raises((ValueError, TypeError)) as e:
+        rcfg.bridge_config_from_params(values, ["agv01", "agv02"])
+    for w in words:
+        assert w in str(e.value), str(e.value)
+
+
+def test_bridge_password_from_file_or_environment(tmp_path):
+    f = tmp_path / "pw"
+    f.write_text("s3cret\nignored\n")
+    c = rcfg.bridge_config_from_params({"password_file": str(f)}, ["a1"])
+    assert rcfg.bridge_password(c, {"VDA5050_MQTT_PASSWORD": "env"}) == "s3cret"
+    c = rcfg.bridge_config_from_params({"password_env": "MY_PW"}, ["a1"])
+    assert rcfg.bridge_password(c, {"MY_PW": "from-env"}) == "from-env"
+    assert rcfg.bridge_password(c, {}) is None
+    f.write_text("\n")
+    with pytest.raises(ValueError, match="empty"):
+        rcfg.bridge_password(rcfg.bridge_config_from_params({"password_file": str(f)}, ["a1"]),
+                             {})
+    with pytest.raises(ValueError, match="cannot read"):
+        rcfg.bridge_password(rcfg.bridge_config_from_params(
+            {"password_file": str(tmp_path / "none")}, ["a1"]), {})

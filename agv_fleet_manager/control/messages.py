@@ -45,7 +45,7 @@ class InputProblem:
     """Bad input, reported on the status topic and logged: ``detail`` has the bad value and
     the fix."""
 
-    kind: str  # malformed | off_plant | unknown_agv | off_route | bad_task
+    kind: str  # malformed | off_plant | unknown_agv | off_route | bad_task | agv_error
     agv_id: str
     detail: str
 

@@ -19,6 +19,7 @@ from ..core.routes import NoRouteError, RouteDatabase
 from ..core.types import AgvSnapshot, FleetSnapshot, PlanningConfig
 from .messages import (
     EPS_T,
+    STATUS_ERROR,
     CommandSpec,
     InputProblem,
     StateReport,
@@ -181,6 +182,12 @@ class FleetTracker:
                 tr.heard_s = max(tr.heard_s, r.stamp_s)
             if problem is None:
                 problem = self._apply_pose(tr, r)
+                if problem is None and r.status == STATUS_ERROR:
+                    problem = InputProblem(
+                        "agv_error", tr.agv_id, f"it reports STATUS_ERROR at cell {tr.cell} "
+                        "(broken down, stopped, not in automatic mode or its connection lost: "
+                        "its adapter's log says which); a fixed obstacle there until it "
+                        "reports another status")
             if problem is not None and r.stamp_s >= tr.stamp_s - EPS_T:
                 tr.bad = problem  # the newest news about it is bad: an obstacle until fixed
             self._cv.notify_all()

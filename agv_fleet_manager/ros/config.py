@@ -314,3 +314,136 @@ def monitor_config_from_params(values: Mapping[str, Any],
                          p["agv_topic_prefix"].rstrip("/"), p["emit_commands"], goals,
                          p["stop_at_goals"], p["substeps"], p["watch_commands"],
                          p["state_writers"])
+
+
+# ---------------------------------------------------------------------------------------------
+# VDA 5050 master bridge
+
+BRIDGE_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("plant_file", "paper", "plant YAML/.map file, or a shipped plant name", "str"),
+    ParamSpec("agv_ids", [], "AGVs to bridge; empty: the plant file's fleet", "str_list"),
+    ParamSpec("agv_topic_prefix", "/agv", "topics are <prefix>/<id>/state|route_command",
+              "str"),
+    ParamSpec("frame_id", "map", "frame of the published poses", "str"),
+    ParamSpec("broker_url", "mqtt://127.0.0.1:1883", "MQTT broker: mqtt://[user@]host[:port] "
+              "or mqtts://... (TLS); no password here", "str"),
+    ParamSpec("username", "", "broker login ('' : the URL's user, else none)", "str"),
+    ParamSpec("password_file", "", "file holding the broker password (first line)", "str"),
+    ParamSpec("password_env", "VDA5050_MQTT_PASSWORD", "environment variable with the broker "
+              "password (used when password_file is '')", "str"),
+    ParamSpec("ca_file", "", "TLS: CA certificate that signs the broker's (PEM)", "str"),
+    ParamSpec("cert_file", "", "TLS: this client's certificate (PEM), with key_file", "str"),
+    ParamSpec("key_file", "", "TLS: this client's private key (PEM)", "str"),
+    ParamSpec("interface_name", "", "topics' interfaceName; '': uagv (2.1), vda5050 (3.0)",
+              "str"),
+    ParamSpec("major_version", 2, "VDA 5050 major version: 2 (speaks 2.1) or 3 (3.0)", "int",
+              (2, 3)),
+    ParamSpec("manufacturer", "", "the vehicles' manufacturer; '' with serial_numbers empty: "
+              "any", "str"),
+    ParamSpec("serial_numbers", [], "serialNumber per AGV of agv_ids; empty: found from the "
+              "vehicles' messages (serialNumber = AGV id)", "str_list"),
+    ParamSpec("map_id", "", "mapId of the orders' nodes; '': the plant's name", "str"),
+    ParamSpec("period_s", 3.0, "the planner's period: a command's cells up to stamp + this are "
+              "released (the base)", "float", (0.1, 600.0)),
+    ParamSpec("publish_period_s", 0.1, "AgvStates of every AGV at each multiple of this (s of "
+              "the node clock); must divide 1 s", "float", (0.01, 1.0)),
+    ParamSpec("stale_after_s", 1.0, "a vehicle with no state for this long is an obstacle (s)",
+              "float", (0.05, 600.0)),
+    ParamSpec("resend_after_s", 1.0, "an order or instant action not confirmed by the "
+              "vehicle's state after this is sent again (s)", "float", (0.05, 600.0)),
+    ParamSpec("allowed_deviation_m", 0.3, "allowedDeviationXY of every order node (m; more than"
+              " half a cell, so a new order can start where a vehicle stopped)", "float",
+              (0.0, 10.0)),
+)
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    plant_file: str
+    agv_ids: tuple[str, ...]
+    agv_topic_prefix: str
+    frame_id: str
+    broker_url: str
+    username: str | None
+    password_file: str
+    password_env: str
+    ca_file: str | None
+    cert_file: str | None
+    key_file: str | None
+    interface: str | None
+    version: str  # "2.1" | "3.0"
+    manufacturer: str
+    serials: dict | None  # AGV id -> serialNumber; None: found from the vehicles' messages
+    map_id: str
+    period_s: float
+    publish_period_s: float
+    stale_after_s: float
+    resend_after_s: float
+    allowed_deviation_m: float
+
+
+def bridge_config_from_params(values: Mapping[str, Any],
+                              fleet_ids: Sequence[str] = ()) -> BridgeConfig:
+    """Raises: TypeError, ValueError (parameter, value, fix)."""
+    from ..vda5050.endpoint import parse_broker_url
+    from ..vda5050.protocol import topic
+
+    p = read_params(BRIDGE_PARAMS, values)
+    ids = check_agv_ids(p["agv_ids"] or tuple(fleet_ids))
+    version = {2: "2.1", 3: "3.0"}[p["major_version"]]
+    opt = {k: p[k] or None for k in ("ca_file", "cert_file", "key_file")}
+    try:
+        url = parse_broker_url(p["broker_url"], **opt)
+    except ValueError as exc:
+        raise ValueError(f"parameter 'broker_url': {exc}") from None
+    if url.password is not None:
+        raise ValueError(f"parameter 'broker_url' {url.url!r} carries a password; put it in "
+                         "the file of 'password_file' or the variable of 'password_env'")
+    serials = p["serial_numbers"]
+    if serials and len(serials) != len(ids):
+        raise ValueError(f"parameter 'serial_numbers' has {len(serials)} entries for "
+                         f"{len(ids)} AGVs {list(ids)[:10]}; give one per AGV, or none to "
+                         "find them from the vehicles' messages")
+    if serials and not p["manufacturer"]:
+        raise ValueError("parameter 'serial_numbers' is set but 'manufacturer' is ''; name "
+                         "the vehicles' manufacturer")
+    for a, s in zip(ids, serials or ids):
+        try:  # manufacturer, serial and interface as topic levels
+            topic(version, p["manufacturer"] or "m", s, "state", p["interface_name"] or None)
+        except ValueError as exc:
+            raise ValueError(f"AGV {a}: {exc} (parameters 'manufacturer', 'serial_numbers', "
+                             "'interface_name')") from None
+    per_s = 1.0 / p["publish_period_s"]
+    if abs(per_s - round(per_s)) > 1e-6:
+        raise ValueError(f"parameter 'publish_period_s' = {p['publish_period_s']} does not "
+                         "divide 1 s; use 0.1, 0.2, 0.25, 0.5 or 1.0 (the fleet monitor "
+                         "counts working steps at whole seconds)")
+    return BridgeConfig(
+        p["plant_file"], ids, p["agv_topic_prefix"].rstrip("/"), p["frame_id"],
+        p["broker_url"], p["username"] or url.username, p["password_file"], p["password_env"],
+        opt["ca_file"], opt["cert_file"], opt["key_file"], p["interface_name"] or None, version,
+        p["manufacturer"], dict(zip(ids, serials)) if serials else None, p["map_id"],
+        p["period_s"], p["publish_period_s"], p["stale_after_s"], p["resend_after_s"],
+        p["allowed_deviation_m"])
+
+
+def bridge_password(cfg: BridgeConfig, environ: Mapping[str, str]) -> str | None:
+    """The broker password: the first line of ``password_file``, else ``$password_env``,
+    else None (no password).
+
+    Raises:
+        ValueError: the password file cannot be read or is empty.
+    """
+    if cfg.password_file:
+        try:
+            text = Path(cfg.password_file).read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ValueError(f"parameter 'password_file' {cfg.password_file!r}: cannot read "
+                             f"it ({exc.strerror}); give a readable file with the password"
+                             ) from None
+        first = text.splitlines()[0].strip() if text.strip() else ""
+        if not first:
+            raise ValueError(f"parameter 'password_file' {cfg.password_file!r} is empty; put "
+                             "the broker password on its first line")
+        return first
+    return environ.get(cfg.password_env) or None if cfg.password_env else None

@@ -228,6 +228,71 @@ def start_nodes(fleet: Fleet, env: dict, *, plant: str, agv_ids: list[str], solv
     return mon
 
 
+def vda_starts(plant: str, agv_ids: list[str]) -> dict[str, tuple[str, float, float, float]]:
+    """Where each AGV's mock VDA 5050 vehicle starts: (plant node, x, y, heading along its
+    first lane), from the plant file's fleet section (as the DDS mock AGVs)."""
+    import math
+
+    from ..core.cells import CellGraph
+    from ..core.plant import load_plant
+
+    pl = load_plant(plant)
+    cells = CellGraph(pl, pl.params.speed_mps * 1.0)
+    fleet = {f.agv_id: f.start for f in pl.fleet}
+    out = {}
+    for a in agv_ids:
+        node = fleet.get(a)
+        if node not in cells.node_cell:
+            raise ValueError(f"AGV {a!r} has no start node in plant {pl.name!r}; add it to the "
+                             "plant file's fleet section")
+        c = cells.node_cell[node]
+        nxt = min((m[1] for m in cells.directed_moves if m[0] == c), default=c)
+        (x, y), (x2, y2) = cells.xy[c], cells.xy[nxt]
+        out[a] = (str(node), float(x), float(y), math.atan2(y2 - y, x2 - x))
+    return out
+
+
+def start_vda_nodes(fleet: Fleet, env: dict, *, plant: str, agv_ids: list[str], solver: str,
+                    duration_s: float, seed: int, broker, version: str = "2.1",
+                    state_period_s: float = 0.1, manufacturer: str = "agv_fleet_manager",
+                    planner_params: dict | None = None, monitor_params: dict | None = None,
+                    bridge_params: dict | None = None, emit_states: bool = False) -> Proc:
+    """The fleet over VDA 5050, all on wall time: the monitor, one mock VDA 5050 vehicle
+    process per AGV (user ``vehicle`` of ``broker``, a
+    :class:`~agv_fleet_manager.vda5050.broker.MosquittoBroker`), the ``vda5050_bridge``
+    (user ``fleet``), the dispatcher and the planner; returns the monitor (as
+    :func:`start_nodes`). Passwords go to the children in ``VDA5050_MQTT_PASSWORD``."""
+    from ..core.plant import load_plant
+
+    wall = ros_params(use_sim_time=False, plant_file=plant)
+    mon = fleet.start("fleet_monitor", ros_env.node_command(
+        "monitor_node", *params_file_args("fleet_monitor"), *wall,
+        *ros_params(**{"duration_s": float(duration_s), "emit_states": emit_states,
+                       "agv_ids": agv_ids, **(monitor_params or {})})), env, pipe=True)
+    pl = load_plant(plant)
+    vehicle_env = {**env, "VDA5050_MQTT_PASSWORD": broker.users["vehicle"]}
+    for a, (node, x, y, theta) in vda_starts(plant, agv_ids).items():
+        fleet.start(f"vda_vehicle_{a}", [
+            sys.executable, "-m", "agv_fleet_manager.vda5050.mock_vehicle", "--broker",
+            broker.url("vehicle"), "--manufacturer", manufacturer, "--serial", a, "--version",
+            version, "--x", str(x), "--y", str(y), "--theta", str(theta), "--map-id", pl.name,
+            "--last-node-id", node, "--speed", str(pl.params.speed_mps), "--state-period",
+            str(state_period_s), "--tick", "0.05", "--max-runtime", "86400"], vehicle_env)
+    fleet.start("vda5050_bridge", ros_env.node_command(
+        "vda5050_bridge_node", *params_file_args("vda5050_bridge"), *wall, *ros_params(
+            broker_url=broker.url("fleet"), major_version=int(version.split(".")[0]),
+            manufacturer=manufacturer, agv_ids=agv_ids, **(bridge_params or {}))),
+        {**env, "VDA5050_MQTT_PASSWORD": broker.users["fleet"]})
+    fleet.start("task_dispatcher", ros_env.node_command(
+        "task_dispatcher_node", *params_file_args("task_dispatcher"), *wall,
+        *ros_params(seed=seed, agv_ids=agv_ids)), env)
+    fleet.start("planner", ros_env.node_command(
+        "planner_node", *params_file_args("planner"), *wall,
+        *ros_params(**{"solver": solver, "seed": seed, "agv_ids": agv_ids,
+                       **(planner_params or {})})), env)
+    return mon
+
+
 def start_clock(fleet: Fleet, env: dict, *, plant: str, n_sim_nodes: int, step_s: float,
                 period_s: float = 3.0, clock_params: dict | None = None) -> Proc:
     """Start the lockstep clock; it waits for ``n_sim_nodes`` /clock subscribers."""

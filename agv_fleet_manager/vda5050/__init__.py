@@ -10,6 +10,9 @@ Modules (all pure except :mod:`.mqtt`, the only one that imports the MQTT client
   updates stitched at the decision point, edge speed limits) and ``instantActions``;
 - :mod:`.state`: ``state`` and ``connection`` parsed into small domain values;
 - :mod:`.vehicle`: the mock vehicle's logic, stepped by time (§6.1.4 order rejection);
+- :mod:`.bridge` (with :mod:`.vehicle_link` and :mod:`.cell_nodes`): the master bridge's
+  logic, vehicles' states for the planner and its route commands as orders (the ROS node is
+  :mod:`agv_fleet_manager.ros.vda5050_bridge_node`);
 - :mod:`.endpoint`: broker URL and credentials; :mod:`.mqtt`: paho-mqtt client and the
   vehicle runner; :mod:`.mock_vehicle`: its command line; :mod:`.broker`: Mosquitto for tests.
 

@@ -26,6 +26,8 @@ class BrokerEndpoint:
     password: str | None = field(default=None, repr=False)
     tls: bool = False
     ca_file: str | None = None
+    cert_file: str | None = None  # the client's own certificate (TLS client auth), PEM
+    key_file: str | None = None  # its private key
 
     def __post_init__(self) -> None:
         if not isinstance(self.host, str) or not self.host:
@@ -35,8 +37,13 @@ class BrokerEndpoint:
             raise ValueError(f"broker port {self.port!r} is not a TCP port (1..65535)")
         if self.password is not None and self.username is None:
             raise ValueError("a broker password needs a username; give both")
-        if self.ca_file is not None and not self.tls:
-            raise ValueError(f"ca_file {self.ca_file!r} is for TLS; use an mqtts:// URL")
+        for name in ("ca_file", "cert_file", "key_file"):
+            if getattr(self, name) is not None and not self.tls:
+                raise ValueError(f"{name} {getattr(self, name)!r} is for TLS; use an mqtts:// "
+                                 "URL")
+        if (self.cert_file is None) != (self.key_file is None):
+            raise ValueError("a client certificate needs its key: give both cert_file and "
+                             "key_file, or neither")
 
     @property
     def url(self) -> str:
@@ -45,8 +52,9 @@ class BrokerEndpoint:
         return f"{'mqtts' if self.tls else 'mqtt'}://{user}{self.host}:{self.port}"
 
 
-def parse_broker_url(url: str, password: str | None = None,
-                     ca_file: str | None = None) -> BrokerEndpoint:
+def parse_broker_url(url: str, password: str | None = None, ca_file: str | None = None,
+                     cert_file: str | None = None, key_file: str | None = None
+                     ) -> BrokerEndpoint:
     """A :class:`BrokerEndpoint` from ``mqtt://user@host:port`` or ``mqtts://...``.
 
     A password in the URL (``user:pass@``) is taken too, but ``password`` wins.
@@ -72,4 +80,4 @@ def parse_broker_url(url: str, password: str | None = None,
     user = unquote(parts.username) if parts.username else None
     pw = password if password is not None else (
         unquote(parts.password) if parts.password else None)
-    return BrokerEndpoint(parts.hostname, port, user, pw, tls, ca_file)
+    return BrokerEndpoint(parts.hostname, port, user, pw, tls, ca_file, cert_file, key_file)

@@ -79,7 +79,8 @@ class MqttClient:
         if endpoint.username is not None:
             c.username_pw_set(endpoint.username, endpoint.password)
         if endpoint.tls:
-            c.tls_set(ca_certs=endpoint.ca_file, cert_reqs=ssl.CERT_REQUIRED,
+            c.tls_set(ca_certs=endpoint.ca_file, certfile=endpoint.cert_file,
+                      keyfile=endpoint.key_file, cert_reqs=ssl.CERT_REQUIRED,
                       tls_version=ssl.PROTOCOL_TLS_CLIENT)
         if will is not None:
             c.will_set(will[0], will[1], qos=1, retain=True)
