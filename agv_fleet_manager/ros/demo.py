@@ -190,7 +190,7 @@ def _waiting_figure(pl, report: dict, path: Path, title: str) -> None:
 def format_report(r: dict) -> str:
     w = r["window_s"]
     lat = r["solve_latency_ms"]
-    me, ml = r["min_euclid_m"], r["min_lane_m"]
+    me, ml, gap = r["min_euclid_m"], r["min_lane_m"], r.get("min_gap_m")
     span = f"plant time [{w[0]:.0f}, {w[1]:.0f}] s"
     if r.get("transport") == "vda5050":
         span = f"{w[1] - w[0]:.0f} s of wall time from the first motion command"
@@ -210,12 +210,13 @@ def format_report(r: dict) -> str:
         *how,
         f"  working rate {100 * r['working_rate']:.1f} % (waiting {100 * r['waiting_rate']:.1f}"
         f" %) over {span}, {r['agv_steps']} AGV-steps",
-        f"  collisions {r['collisions']}, safety-distance violations "
-        f"{r['safety_violations']}; min distance "
-        f"{'-' if me is None else f'{me:.2f}'} m straight, "
-        f"{'-' if ml is None else f'{ml:.2f}'} m along lanes (safety "
-        f"{r['safety_distance_m']} m, AGV length {r['agv_length_m']} m; measured by the "
-        f"monitor over {r['instants_checked']} instants)",
+        f"  collisions (bodies overlapping) {r['collisions']}, safety-distance violations "
+        f"{r['safety_violations']}; closest two AGVs: centres "
+        f"{'-' if me is None else f'{me:.2f}'} m apart in the plane, bodies "
+        f"{'-' if gap is None else f'{gap:.2f}'} m apart, "
+        f"{'-' if ml is None else f'{ml:.2f}'} m along lanes (safety distance "
+        f"{r['safety_distance_m']} m between centres, AGV length {r['agv_length_m']} m; "
+        f"measured by the monitor over {r['instants_checked']} instants)",
         f"  planning latency (planner's solve, wall): p50 {lat['p50']:.1f} ms, p99 "
         f"{lat['p99']:.1f} ms, max {lat['max']:.1f} ms; {r['cycles']} cycles, "
         f"{r['fallbacks']} fallbacks, backends {r['backends']}",
