@@ -328,4 +328,4 @@ def test_one_shot_on_a_grid_map_brings_every_agv_to_its_goal(child_env, tmp_path
                          time_limit_s=1.0)
     assert ref["all_reached"]
     assert (r["sum_of_costs_s"], r["makespan_s"]) == (ref["sum_of_costs"], ref["makespan"]), (
-        r["costs_s"], r["cost_origin_s"])
+        r["costs_s"], r["cost_origin_s"], r["fallbacks"], r["backends"], r["lockstep_profile"])
