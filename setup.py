@@ -42,6 +42,7 @@ setup(
             "bag_recorder = agv_fleet_manager.ros.recorder_node:main",
             "replay_driver = agv_fleet_manager.ros.replay_driver_node:main",
             "vda5050_bridge = agv_fleet_manager.ros.vda5050_bridge_node:main",
+            "agv_emulator = agv_fleet_manager.ros.agv_emulator_node:main",
         ],
     },
 )

@@ -107,6 +107,8 @@ MODULE_LAYERS = {
     "test_cli.py": ("unit",),
     "test_decompose.py": ("unit",),
     "test_detours.py": ("unit",),
+    "test_emulator.py": ("unit",),
+    "test_faults.py": ("dds",),
     "test_fleet.py": ("sim",),
     "test_maneuver.py": ("unit",),
     "test_params.py": ("unit",),
@@ -152,6 +154,8 @@ TEST_LAYERS = {
     "test_warehouse.py": {"test_lifelong_and_one_shot": ("sim",)},
 }
 SLOW = {
+    # every fault test: each fault's window (about 10 s) is paid by the first test using it
+    "test_faults.py": {"*"},
     "test_bags_replay.py": {"test_live_replay_gives_safe_plans",
                             "test_record_sqlite3_then_replay"},
     # the three that share the module's benchmark run (its fixture, about 3 s)
@@ -185,7 +189,9 @@ def _named(table: dict, item):
 
 
 def _in(names: set, item) -> bool:
-    return item.name in names or getattr(item, "originalname", item.name) in names
+    """``"*"`` in ``names``: every test of the module."""
+    return "*" in names or item.name in names or getattr(item, "originalname",
+                                                          item.name) in names
 
 
 def pytest_collection_modifyitems(config, items):

@@ -1,0 +1,196 @@
+#!/usr/bin/env python3
+"""Load on the planner node (issue 15 item 5): N emulated AGVs reporting at R Hz each, not in
+step with it, over loopback DDS to one real ``planner`` node on wall time. Measures and
+prints; never fails on a number.
+
+    .venv/bin/python benchmarks/node_load.py [--cases 1000x1,200x10 | --agvs N --rate-hz R]
+        [--duration 60] [--solver sa] [--period 3.0] [-p state_sync_timeout_s=0.05 ...]
+        [--agvs-per-process 250] [--profile] [--json out/results/node_load.json]
+
+Per case: a generated warehouse with about 12 aisle nodes per AGV
+(:func:`agv_fleet_manager.core.generators.warehouse_plant`, as ``benchmarks/scale.py``)
+written to a temporary plant file, the AGVs 2 m apart, each with one far goal (a station
+added at it) sent by the ``task_dispatcher`` (mode ``goals``); ``agv_emulator`` processes
+(``--agvs-per-process`` AGVs each, random phases, 10 % jitter); the planner with
+``--solver``, ``--period`` and the ``-p`` parameters. After a warm-up (every AGV has its task,
+or ``--warmup`` s) the emulators' counters are reset and the run is measured for
+``--duration`` s:
+
+* cycles: published, dropped as late (status fallback names ``late_tolerance_s``), held;
+  commands per AGV per cycle (is every AGV commanded every cycle?);
+* latency (ms, measured in the emulators): the state a plan was built from (by its stamp in
+  the status) to that cycle's command (``used_state``), every state to the next command
+  (``every_state``), the cycle instant to the command (``instant``), DDS receipt to the
+  callback in the emulator (``dds_cb``);
+* the planner's CPU s (its process tree, ``/proc``) and RSS, the emulators' CPU s, the
+  kernel's UDP receive-buffer drops during the window (the whole machine's);
+* safety of the true bodies: each emulator's own check (its AGVs against each other, 1 Hz)
+  and, every 10 s, the closest two bodies of the whole fleet;
+* with ``--profile``: ``py-spy`` (``pip install py-spy``; a measuring tool, not a project
+  dependency) samples the planner during the window; its time per cycle by part.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from agv_fleet_manager.ros import env as ros_env  # noqa: E402
+from agv_fleet_manager.ros import processes  # noqa: E402
+from benchmarks import node_load_parts as parts  # noqa: E402
+
+
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--cases", default="1000x1,200x10", help="AGVSxHZ, comma separated")
+    ap.add_argument("--agvs", type=int, help="one case: this many AGVs (with --rate-hz)")
+    ap.add_argument("--rate-hz", type=float, default=1.0, help="report rate with --agvs")
+    ap.add_argument("--duration", type=float, default=60.0, help="measured window, wall s")
+    ap.add_argument("--warmup", type=float, default=120.0, help="longest warm-up, wall s")
+    ap.add_argument("--solver", default="sa")
+    ap.add_argument("--period", type=float, default=3.0, help="planner period_s")
+    ap.add_argument("-p", dest="params", action="append", default=[], metavar="NAME=VALUE",
+                    help="more planner parameters (repeatable)")
+    ap.add_argument("--agvs-per-process", type=int, default=250)
+    ap.add_argument("--task-rate", type=float, default=25.0, help="tasks sent per s (the "
+                    "dispatcher's send_rate_hz; /tasks keeps 100)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--profile", action="store_true", help="py-spy the planner")
+    ap.add_argument("--profile-rate", type=int, default=50, help="py-spy samples per s")
+    ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--keep-logs", action="store_true")
+    a = ap.parse_args(argv)
+    cases = [(a.agvs, a.rate_hz)] if a.agvs else []
+    for c in ([] if a.agvs else a.cases.split(",")):
+        n, x, hz = c.strip().partition("x")
+        try:
+            cases.append((int(n), float(hz)))
+        except ValueError:
+            ap.error(f"--cases: {c!r} is not AGVSxHZ (e.g. 1000x1)")
+    for n, hz in cases:
+        if n < 1 or not 0.2 <= hz <= 50:
+            ap.error(f"case {n} AGVs at {hz} Hz: need >= 1 AGV and 0.2..50 Hz")
+    a.case_list = cases
+    a.planner = dict(parts.parse_param(p) for p in a.params)
+    if a.profile and not shutil.which("py-spy", path=str(Path(sys.executable).parent)):
+        ap.error("--profile needs py-spy in this venv: .venv/bin/pip install py-spy")
+    return a
+
+
+def start(a, n: int, hz: float, tmp: Path, fleet, env) -> tuple[list, object]:
+    """Write the plant and parameters files, start the emulators, the dispatcher and the
+    planner; returns (the emulators' processes, the planner's process)."""
+    plant, starts, goals = parts.warehouse_case(n, a.seed, tmp)
+    ids = list(starts)
+    planner = {"plant_file": str(plant), "agv_ids": ids, "solver": a.solver,
+               "period_s": a.period, "seed": a.seed, **a.planner}
+    planner.setdefault("deadline_s", min(2.0, a.period))
+    planner.setdefault("time_limit_s", min(1.0, planner["deadline_s"]))
+    emulators = []
+    for k, g in enumerate(processes.agv_groups(ids, a.agvs_per_process)):
+        name = f"agv_emulator_{k}"
+        f = parts.params_file(tmp / f"{name}.yaml", name, {
+            "plant_file": str(plant), "agv_ids": g, "start_nodes": [starts[x] for x in g],
+            "rate_hz": hz, "jitter": 0.1, "seed": a.seed + k, "check_hz": 1.0})
+        emulators.append(fleet.start(name, ros_env.node_command(
+            "agv_emulator_node", "-r", f"__node:={name}", "--params-file", str(f)), env,
+            pipe=True))
+    f = parts.params_file(tmp / "task_dispatcher.yaml", "task_dispatcher", {
+        "plant_file": str(plant), "mode": "goals", "goals": [f"{x}={goals[x]}" for x in ids],
+        "wait_for_subscribers": 1, "send_rate_hz": a.task_rate})
+    fleet.start("task_dispatcher", ros_env.node_command(
+        "task_dispatcher_node", "--params-file", str(f)), env)
+    f = parts.params_file(tmp / "planner.yaml", "planner", planner)
+    proc = fleet.start("planner", ros_env.node_command("planner_node", "--params-file",
+                                                       str(f)), env)
+    return emulators, proc
+
+
+def run_case(a, n: int, hz: float) -> dict:
+    tmp = Path(tempfile.mkdtemp(prefix=f"node_load_{n}x{hz:g}_"))
+    env, logs = processes.prepare_run(processes.free_domain_id(), str(tmp / "logs"), "")
+    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(processes.fastdds_buffers_profile(
+        tmp / "fastdds.xml", 4 * 1024 * 1024))
+    fleet = processes.Fleet(log_dir=logs)
+    t0 = time.monotonic()
+    try:
+        emulators, planner = start(a, n, hz, tmp, fleet, env)
+        run = parts.Run(emulators, fleet, n)
+        warm = run.warm_up(a.warmup)
+        startup = time.monotonic() - t0
+        spy = parts.start_py_spy(planner.popen.pid, a.duration, a.profile_rate, tmp) \
+            if a.profile else None
+        res = run.measure(a.duration, planner)
+        if spy is not None:
+            res["profile"] = parts.profile_summary(spy, res["cycles"]["seen"] or 1,
+                                                   a.profile_rate, res["planner_cpu_s"])
+    finally:
+        fleet.stop()
+        if not a.keep_logs:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return {"agvs": n, "rate_hz": hz, "solver": a.solver, "period_s": a.period,
+            "planner_params": a.planner,
+            "startup_s": round(startup, 1), "warm_up": warm,
+            "logs": str(logs) if a.keep_logs else None, **res}
+
+
+def show(r: dict) -> None:
+    c, lat = r["cycles"], r["latency_ms"]
+    print(f"\n== {r['agvs']} AGVs at {r['rate_hz']:g} Hz, solver {r['solver']}, period "
+          f"{r['period_s']} s, {r['planner_params'] or 'default parameters'}")
+    print(f"  warm-up: {r['warm_up']}; startup {r['startup_s']} s; window {r['window_s']} s")
+    print(f"  cycles {c['seen']}: published {c['published']}, dropped late {c['late']}, "
+          f"held (backend hold) {c['hold']}; published plans reached "
+          f"{c['commanded_min']}..{c['commanded_max']} of {r['agvs']} AGVs")
+    print(f"  commands per AGV per cycle: {r['commands_per_agv_per_cycle']:.3f} "
+          f"({r['commands']} commands); AGVs never commanded: {r['never_commanded']}")
+    for k in ("used_state", "every_state", "instant", "dds_cb"):
+        v = lat[k]
+        print(f"  latency {k:>11}: " + (f"n {v['n']}, p50 {v['p50']}, p90 {v['p90']}, "
+                                        f"p99 {v['p99']}, max {v['max']} ms" if v["n"]
+                                        else "no samples"))
+    sd, so = r["status_delay_ms"], r["solve_ms"]
+    print(f"  cycle instant -> status: p50 {sd.get('p50')} ms, p99 {sd.get('p99')} ms; solve "
+          f"p50 {so.get('p50')} ms, p99 {so.get('p99')} ms")
+    print(f"  planner CPU {r['planner_cpu_s']} s in {r['window_s']} s "
+          f"({r['planner_cpu_pct']} % of a core), RSS {r['planner_rss_mb']} MB (peak "
+          f"{r['planner_hwm_mb']} MB); emulators CPU {r['emulator_cpu_s']} s")
+    closest = min((v["centre_m"] for v in r["violations"]), default=None)
+    print(f"  closest two true bodies of the whole fleet, every 10 s: "
+          f"{r['closest_true_pairs_m']} m")
+    print(f"  UDP receive-buffer drops: {r['udp_receive_buffer_errors']}; emulator "
+          f"refusals {r['refused']}; near misses (true bodies, per emulator process) "
+          f"{r['near_misses']}, closest {closest} m; mock AGV jumps on taking a command "
+          f"{r['mock_jumps_on_command']}")
+    if "profile" in r:
+        print(parts.profile_table(r["profile"]))
+
+
+def main(argv=None) -> int:
+    a = parse_args(argv)
+    print(f"machine: {parts.machine_line()}")
+    results = []
+    for n, hz in a.case_list:
+        r = run_case(a, n, hz)
+        results.append(r)
+        show(r)
+    if a.json:
+        out = Path(a.json)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(results, indent=1, default=lambda v: None if isinstance(
+            v, float) and not math.isfinite(v) else str(v)))
+        print(f"\nwritten: {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

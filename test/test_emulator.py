@@ -1,0 +1,139 @@
+"""The AGV emulator's logic without DDS (:mod:`agv_fleet_manager.sim.emulator`, its faults and
+metrics, and the node's parameter table :mod:`agv_fleet_manager.ros.emulator_config`):
+report rates, jitter and phases; what each fault changes in what is sent or how the AGV
+drives; checked fault values; twins and jumps; a hold behind the AGV counted. The mock AGV's
+motion (:class:`~agv_fleet_manager.ros.mock_vehicle.MockAgv`, pure Python) drives it, as in
+the node. The emulator against the real planner node is ``test/test_faults.py``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import pytest
+
+from .conftest import PAPER
+
+IDS = [f"agv{i:02d}" for i in range(1, 11)]
+
+
+def _emulator(rate_hz=5.0, jitter=0.2, seed=3):
+    from agv_fleet_manager.core import CellGraph, load_plant
+    from agv_fleet_manager.ros.mock_vehicle import MockAgv
+    from agv_fleet_manager.sim.emulator import Emulator
+
+    plant = load_plant(PAPER)
+    cells = CellGraph(plant, plant.params.speed_mps * 1.0)
+    starts = {f.agv_id: cells.nearest_cell(*plant.start_xy(f))[0] for f in plant.fleet}
+    return cells, Emulator(cells, starts, plant.params.speed_mps, MockAgv,
+                           dict.fromkeys(starts, rate_hz), jitter,
+                           plant.params.safety_distance_m,
+                           {a: plant.footprint(a) for a in starts}, 0.0, seed)
+
+
+def _run(emu, t0, t1, dt=0.01):
+    sent = []
+    for k in range(int(round((t1 - t0) / dt))):
+        t = t0 + k * dt
+        sent += [(t, st) for st in emu.due(t)]
+    return sent
+
+
+def test_emulated_agvs_report_at_their_rate_with_jitter_from_random_phases():
+    _, emu = _emulator(rate_hz=5.0, jitter=0.2)
+    sent = _run(emu, 0.0, 20.0)
+    by_agv = {a: [t for t, st in sent if st.agv_id == a] for a in IDS}
+    assert all(95 <= len(v) <= 105 for v in by_agv.values()), {a: len(v) for a, v in
+                                                              by_agv.items()}
+    gaps = [b - a for v in by_agv.values() for a, b in zip(v, v[1:])]
+    assert 0.15 <= min(gaps) and max(gaps) <= 0.25 and max(gaps) - min(gaps) > 0.05
+    assert len({round(v[0], 2) for v in by_agv.values()}) >= 8  # phases differ
+
+
+def test_faults_change_what_is_sent_drop_delay_future_freeze_bad_pose():
+    _, emu = _emulator(rate_hz=10.0, jitter=0.0)
+    emu.set_faults("agv01", {"drop": 0.5}, 0.0)
+    emu.set_faults("agv02", {"delay_s": 1.0}, 0.0)
+    emu.set_faults("agv03", {"future_s": 2.0}, 0.0)
+    emu.set_faults("agv04", {"freeze": True}, 0.0)
+    emu.set_faults("agv05", {"bad_pose": [math.nan, 0.0]}, 0.0)
+    sent = _run(emu, 0.0, 20.0)
+    n = {a: sum(st.agv_id == a for _, st in sent) for a in IDS}
+    assert 60 <= n["agv01"] <= 140 and n["agv06"] >= 195 and n["agv04"] == 0, n
+    lag = [t - st.stamp_s for t, st in sent if st.agv_id == "agv02"]
+    lead = [st.stamp_s - t for t, st in sent if st.agv_id == "agv03"]
+    assert lag and min(lag) == pytest.approx(1.0, abs=0.011) and max(lag) < 1.011
+    assert lead and all(x == pytest.approx(2.0) for x in lead)
+    assert all(math.isnan(st.x) for _, st in sent if st.agv_id == "agv05")
+
+
+def test_fault_values_are_checked_with_the_fix():
+    from agv_fleet_manager.ros.emulator_config import (
+        emulator_config_from_params,
+        parse_fault_entry,
+    )
+    from agv_fleet_manager.sim.emulator import Faults, update_faults
+
+    for changes, words in (({"drop": 2}, "[0.0, 1.0]"), ({"fly": 1}, "known: ['drop'"),
+                           ({"ignore_commands": "dance"}, "'stand'"),
+                           ({"jump": "far"}, "'random'"), ({"too_fast": 0.5}, "1.01")):
+        with pytest.raises(ValueError, match=re.escape(words)):
+            update_faults(Faults(), changes, "agv01")
+    assert parse_fault_entry("agv03: jump=1.5,2 freeze=true ignore_commands=move") == (
+        "agv03", {"jump": [1.5, 2.0], "freeze": True, "ignore_commands": "move"})
+    with pytest.raises(ValueError, match="name=value"):
+        parse_fault_entry("agv03: drop")
+    with pytest.raises(ValueError, match="'ghost' .* is not emulated here"):
+        emulator_config_from_params({"agv_ids": ["agv01"], "faults": ["ghost: drop=0.1"]})
+    with pytest.raises(ValueError, match="out of range"):
+        emulator_config_from_params({"agv_ids": ["agv01"], "rate_hz": 100.0})
+
+
+def test_an_uncontrolled_agv_drives_along_lanes_and_hands_back_at_a_cell():
+    cells, emu = _emulator()
+    emu.set_faults("agv06", {"ignore_commands": "move"}, 0.0)
+    track = []
+    for k in range(1, 101):
+        track.append(emu.units["agv06"].pose(k * 0.05)[:2])
+    dist = sum(math.dist(a, b) for a, b in zip(track, track[1:]))
+    assert dist == pytest.approx(0.5 * 4.95, rel=1e-3)  # the plant's speed, 0.05 .. 5.0 s
+    m = emu.units["agv06"].mover
+    emu.clear("agv06", 5.0)
+    emu.units["agv06"].pose(7.0)
+    assert emu.units["agv06"].mover is None  # back on its vehicle, at a cell
+    x, y, _ = emu.units["agv06"].pose(7.0)
+    assert min(math.dist((x, y), c) for c in cells.xy) < 1e-6 and m is not None
+
+
+def test_a_twin_publishes_under_another_id_far_from_everyone_and_a_jump_moves_the_truth():
+    _, emu = _emulator()
+    done = emu.set_faults("agv07", {"share_id": "random", "jump": [1000.0, 1000.0]}, 0.0)
+    assert any("twin" in d for d in done) and any("jumped" in d for d in done), done
+    sent = _run(emu, 0.0, 3.0)
+    twin = [st for _, st in sent if st.agv_id == "agv07" and st.x < 500]
+    real = [st for _, st in sent if st.agv_id == "agv07" and st.x > 500]
+    assert twin and real
+    keys, xy, _ = emu.true_xy(3.0)
+    others = [p for k, p in zip(keys, xy) if k not in ("agv07", "agv07#twin")]
+    t = xy[keys.index("agv07#twin")]
+    assert min(math.dist(t, p) for p in others) >= 1.5 + 1.0
+    emu.clear(None, 3.0)
+    assert "agv07#twin" not in emu.units
+
+
+def test_a_hold_behind_the_agv_is_counted_where_it_is_asked():
+    from agv_fleet_manager.control.messages import CommandSpec, WaypointSpec
+
+    cells, emu = _emulator()
+    u = emu.units["agv01"]
+    c0 = u.vehicle.cell
+    c1 = next(b for a, b in sorted(cells.directed_moves) if a == c0)
+    go = CommandSpec("agv01", 1, 0.0, tuple(WaypointSpec(float(k), *map(float, cells.xy[c]), c)
+                                             for k, c in enumerate([c0, c1, c1])), 3.0, False)
+    assert emu.on_command("agv01", go, 0.0) == ""
+    hold = CommandSpec("agv01", 2, 0.6, (WaypointSpec(0.6, *map(float, cells.xy[c0]), c0),),
+                       3.0, True)
+    emu.on_command("agv01", hold, 0.6)
+    b = emu.metrics.report(0.6)["backward"]
+    assert b["count"] == 1 and b["max_m"] == pytest.approx(0.3, abs=1e-6), b
