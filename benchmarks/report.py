@@ -203,13 +203,14 @@ def _movingai_ros(results: Path) -> list[str]:
          "run's seed plus the cycle: the ROS run with seed 0 makes the plans of the in-process "
          "run with seed 1 (for `highs+split` its sum of costs and makespan are the seed-1 row "
          "of the MovingAI table).", "",
-         "| run | agents | backend | reached (in-process / ROS) | sum of costs (in-process / "
-         "ROS) | ratio | makespan | collisions (ROS monitor) | ROS wall s |",
-         "|---|--:|---|--:|--:|--:|--:|--:|--:|"]
+         "| run | code | agents | backend | reached (in-process / ROS) | sum of costs "
+         "(in-process / ROS) | ratio | makespan | collisions (ROS monitor) | ROS wall s |",
+         "|---|---|--:|---|--:|--:|--:|--:|--:|--:|"]
     for name, r in runs:
         a, b = r["inprocess"], r["ros"]
         ratio = r["ratio_sum_of_costs"]
-        L.append(f"| {name} | {r['agents']} | `{r['backend']}` | {a['success']} / "
+        code = r.get("source", {}).get("at_start", {}).get("commit", "")[:7] or "-"
+        L.append(f"| {name} | {code} | {r['agents']} | `{r['backend']}` | {a['success']} / "
                  f"{b['success']} | {a['sum_of_costs'] or '-'} / {b['sum_of_costs'] or '-'} | "
                  f"{'-' if ratio is None else f'{ratio:.4f}'} | {a['makespan'] or '-'} / "
                  f"{b['makespan'] or '-'} | {b['collisions']} | {b['wall_s']:.0f} |")
