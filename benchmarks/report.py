@@ -201,8 +201,8 @@ def _movingai_ros(results: Path) -> list[str]:
          "from the first cycle that planned every AGV. The node numbers its cycles from 1 (its "
          "cycle 0 is the start-up status), the simulator from 0, and a backend's seed is the "
          "run's seed plus the cycle: the ROS run with seed 0 makes the plans of the in-process "
-         "run with seed 1 (for `highs+split` its sum of costs and makespan are the seed-1 row "
-         "of the MovingAI table).", "",
+         "run with seed 1 (checked at a2dff7e: the ROS run's 56139 / 293 were that code's "
+         "in-process seed-1 sum of costs and makespan).", "",
          "| run | code | agents | backend | reached (in-process / ROS) | sum of costs "
          "(in-process / ROS) | ratio | makespan | collisions (ROS monitor) | ROS wall s |",
          "|---|---|--:|---|--:|--:|--:|--:|--:|--:|"]
