@@ -35,7 +35,6 @@ from functools import cached_property
 
 import numpy as np
 
-from . import formulations
 from .candidates import build_candidates
 from .cells import CellGraph
 from .conflicts import (
@@ -46,6 +45,10 @@ from .conflicts import (
     conflict_lists,
 )
 from .formulations import IlpData
+from .formulations import ilp as _ilp
+from .formulations import paper_qubo as _paper_qubo
+from .formulations import penalties as _penalties
+from .formulations import qubo as _qubo
 from .repair import greedy_repair
 from .types import Candidate, FleetSnapshot, PlanningConfig
 
@@ -236,14 +239,14 @@ class RouteProblem:
         unassigned can free a whole queue of followers at once. We use λ2 = W − G + 1 and
         λ1 = W − G + w_max + 1 per component.
         """
-        return formulations.penalties(self)
+        return _penalties(self)
 
     def bqm(self, labelled: bool = False):
         """The QUBO as a :class:`dimod.BinaryQuadraticModel`.
 
         Variables are candidate indices 0..A−1, or (AGV index, μ) with ``labelled``.
         """
-        return formulations.qubo(self, labelled)
+        return _qubo(self, labelled)
 
     def paper_bqm(self, lam1: float | None = None, lam2: float | None = None,
                   labelled: bool = False):
@@ -259,11 +262,11 @@ class RouteProblem:
         λ2·d_a is dominated; the paper scales its progress reward by (1 + λ2) to compensate.
         Our :meth:`bqm` has neither side effect. Defaults: our per-component λ's maxima.
         """
-        return formulations.paper_qubo(self, lam1, lam2, labelled)
+        return _paper_qubo(self, lam1, lam2, labelled)
 
     def ilp(self) -> IlpData:
         """The paper's linear programme as sparse matrices (maximise c·x)."""
-        return formulations.ilp(self)
+        return _ilp(self)
 
     # -- decoding ------------------------------------------------------------------------------
 
