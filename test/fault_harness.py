@@ -7,16 +7,13 @@ from __future__ import annotations
 
 import json
 import math
-import queue
 import re
-import time
 from dataclasses import dataclass, field
 
 import pytest
 
-from agv_fleet_manager.ros import processes
-
 from .conftest import PAPER
+from .event_lines import EventLines
 
 IDS = [f"agv{i:02d}" for i in range(1, 11)]
 PERIOD_S = 2.0
@@ -68,12 +65,13 @@ def dropped_late(status: dict) -> bool:
     return "late_tolerance_s" in status["fallback"]
 
 
-class Emulator:
+class Emulator(EventLines):
     """The emulator process: its JSON lines collected as they come, bounded waits."""
 
+    who = "the emulator"
+
     def __init__(self, proc, fleet):
-        self.proc, self.fleet = proc, fleet
-        self.lines = processes.JsonLines(proc.popen.stdout)
+        super().__init__(proc, fleet)
         self.statuses: list[dict] = []
         self.diags: list[dict] = []
         self.answers: dict[int, dict] = {}
@@ -89,27 +87,6 @@ class Emulator:
             self.answers[ev["id"]] = ev
         elif kind == "error":
             pytest.fail(f"the emulator could not do {ev.get('line')}: {ev['error']}")
-
-    def logs(self) -> str:
-        return "\n".join(f"--- {p.name} (rc {p.popen.poll()}):\n{processes.log_tail(p.log, 8)}"
-                         for p in self.fleet.procs)
-
-    def wait(self, pred, timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not pred():
-            left = deadline - time.monotonic()
-            if left <= 0:
-                pytest.fail(f"timed out after {timeout_s} s waiting for {what}\n{self.logs()}")
-            try:
-                ev = self.lines.get(min(left, 0.5))
-                while True:
-                    if ev is None:
-                        pytest.fail(f"the emulator exited while waiting for {what}\n"
-                                    f"{self.logs()}")
-                    self._take(ev)
-                    ev = self.lines.q.get_nowait()
-            except queue.Empty:
-                continue
 
     def ask(self, cmd: str, timeout_s: float = 20.0, **kw) -> dict:
         """Send a stdin command and wait for its answer (an error fails the test)."""

@@ -13,10 +13,8 @@ import importlib.util
 import json
 import math
 import os
-import queue
 import subprocess
 import sys
-import time
 from collections import defaultdict
 
 import pytest
@@ -25,6 +23,7 @@ from agv_fleet_manager.ros import env as ros_env
 from agv_fleet_manager.ros import one_shot, processes
 
 from .conftest import PAPER, ROOT
+from .event_lines import EventLines
 
 DOMAIN = int(os.environ.get("AGV_TEST_ROS_DOMAIN_ID", 150 + os.getpid() % 80))
 IDS = [f"agv{i:02d}" for i in range(1, 11)]
@@ -42,12 +41,11 @@ def child_env():
     return env
 
 
-class Monitor:
+class Monitor(EventLines):
     """The monitor's events, collected as they come; waits on conditions with timeouts."""
 
     def __init__(self, proc, fleet):
-        self.proc, self.fleet = proc, fleet
-        self.lines = processes.JsonLines(proc.popen.stdout)
+        super().__init__(proc, fleet)
         self.states = defaultdict(list)
         self.commands = defaultdict(list)
         self.statuses: list[dict] = []
@@ -74,28 +72,6 @@ class Monitor:
             self.watching = True
         elif kind == "error":
             pytest.fail(f"the monitor could not do {ev['line']}: {ev['error']}")
-
-    def logs(self) -> str:
-        return "\n".join(f"--- {p.name} (rc {p.popen.poll()}):\n{processes.log_tail(p.log, 8)}"
-                         for p in self.fleet.procs)
-
-    def wait(self, pred, timeout_s: float, what: str) -> None:
-        """Block on the monitor's events until ``pred()`` holds (checked after each batch)."""
-        deadline = time.monotonic() + timeout_s
-        while not pred():
-            left = deadline - time.monotonic()
-            if left <= 0:
-                pytest.fail(f"timed out after {timeout_s} s waiting for {what}\n{self.logs()}")
-            try:
-                ev = self.lines.get(min(left, 0.5))
-                while True:
-                    if ev is None:
-                        pytest.fail(f"the monitor exited while waiting for {what}\n"
-                                    f"{self.logs()}")
-                    self._take(ev)
-                    ev = self.lines.q.get_nowait()
-            except queue.Empty:
-                continue
 
     def send(self, **cmd) -> None:
         self.proc.popen.stdin.write(json.dumps(cmd) + "\n")

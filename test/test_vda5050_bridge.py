@@ -55,6 +55,7 @@ from agv_fleet_manager.vda5050.mqtt import MqttClient
 from agv_fleet_manager.vda5050.protocol import encode
 
 from .conftest import PAPER, ROOT
+from .event_lines import EventLines
 
 PLANT = load_plant(PAPER)
 CELLS = CellGraph(PLANT, 0.5)
@@ -479,34 +480,18 @@ def order_schema():
     return Draft202012Validator(json.loads((base / "order.schema").read_text()))
 
 
-class Watch:
+class Watch(EventLines):
     """The monitor's JSON lines, taken as they come; bounded waits on conditions."""
 
     def __init__(self, proc, fleet):
-        self.proc, self.fleet = proc, fleet
-        self.lines = processes.JsonLines(proc.popen.stdout)
+        super().__init__(proc, fleet)
         self.events = defaultdict(list)
         self.states = defaultdict(list)
 
-    def logs(self) -> str:
-        return "\n".join(f"--- {p.name} (rc {p.popen.poll()}):\n{processes.log_tail(p.log, 8)}"
-                         for p in self.fleet.procs)
-
-    def wait(self, pred, timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not pred():
-            left = deadline - time.monotonic()
-            if left <= 0:
-                pytest.fail(f"timed out after {timeout_s} s waiting for {what}\n{self.logs()}")
-            try:
-                ev = self.lines.get(min(left, 0.5))
-            except queue.Empty:
-                continue
-            if ev is None:
-                pytest.fail(f"the monitor exited while waiting for {what}\n{self.logs()}")
-            self.events[ev.get("event")].append(ev)
-            if ev.get("event") == "state":
-                self.states[ev["agv"]].append(ev)
+    def _take(self, ev: dict) -> None:
+        self.events[ev.get("event")].append(ev)
+        if ev.get("event") == "state":
+            self.states[ev["agv"]].append(ev)
 
     def report(self) -> dict:
         n = len(self.events["report"])
