@@ -4,6 +4,7 @@ idiom (init, spin, shutdown on Ctrl-C or external shutdown)."""
 from __future__ import annotations
 
 import gc
+import math
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -104,3 +105,14 @@ def run(make_node: Callable[[], object], args=None, spin=None) -> int:
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def json_clean(v):
+    """``v`` for a JSON line: NaN and infinities as null (JSON has neither), recursively."""
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: json_clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [json_clean(x) for x in v]
+    return v

@@ -24,7 +24,6 @@ is echoed back. Faults can also be set through the ``faults`` parameter (replace
 from __future__ import annotations
 
 import json
-import math
 import queue
 import sys
 import threading
@@ -45,16 +44,6 @@ from .emulator_config import EMULATOR_PARAMS, EmulatorConfig, emulator_config_fr
 from .mock_vehicle import MockAgv
 
 LIVE_PARAMS = ("faults", "rate_hz", "agv_rates", "jitter")
-
-
-def _clean(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    return v
 
 
 class AgvEmulatorNode(Node):
@@ -128,7 +117,7 @@ class AgvEmulatorNode(Node):
 
     def emit(self, obj: dict) -> None:
         with self._lock:
-            self._out.write(json.dumps(_clean(obj)) + "\n")
+            self._out.write(json.dumps(_node.json_clean(obj)) + "\n")
             self._out.flush()
 
     # -- callbacks (executor thread) ------------------------------------------------------

@@ -26,7 +26,6 @@ has matched),
 from __future__ import annotations
 
 import json
-import math
 import sys
 import threading
 import time
@@ -45,16 +44,6 @@ from . import _node, convert, qos
 from .config import MONITOR_PARAMS, monitor_config_from_params, resolve_plant_file
 from .fleet_observer import FleetObserver
 from .task_feeds import goal_node
-
-
-def _clean(v):
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_clean(x) for x in v]
-    return v
 
 
 class FleetMonitorNode(Node):
@@ -111,7 +100,7 @@ class FleetMonitorNode(Node):
 
     def emit(self, obj: dict) -> None:
         with self._lock:
-            self._out.write(json.dumps(_clean(obj)) + "\n")
+            self._out.write(json.dumps(_node.json_clean(obj)) + "\n")
             self._out.flush()
 
     # -- subscriptions --------------------------------------------------------------------
