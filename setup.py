@@ -43,6 +43,7 @@ setup(
             "replay_driver = agv_fleet_manager.ros.replay_driver_node:main",
             "vda5050_bridge = agv_fleet_manager.ros.vda5050_bridge_node:main",
             "agv_emulator = agv_fleet_manager.ros.agv_emulator_node:main",
+            "task_client = agv_fleet_manager.ros.task_client_node:main",
         ],
     },
 )

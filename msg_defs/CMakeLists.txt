@@ -13,6 +13,9 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/TimedWaypoint.msg"
   "msg/RouteCommand.msg"
   "msg/PlannerStatus.msg"
+  "msg/TaskStatus.msg"
+  "srv/SubmitTasks.srv"
+  "srv/CancelTask.srv"
   DEPENDENCIES builtin_interfaces geometry_msgs std_msgs
 )
 

@@ -105,6 +105,7 @@ MODULE_LAYERS = {
     "test_assignment.py": ("unit",),
     "test_clearance.py": ("unit",),
     "test_cli.py": ("unit",),
+    "test_cli_bad_input.py": ("unit",),
     "test_decompose.py": ("unit",),
     "test_detours.py": ("unit",),
     "test_emulator.py": ("unit",),
@@ -123,6 +124,8 @@ MODULE_LAYERS = {
     "test_solvers.py": ("unit",),
     "test_structure.py": ("unit",),
     "test_task_board.py": ("unit",),
+    "test_task_desk.py": ("sim",),
+    "test_task_interface.py": ("dds",),
     "test_validator.py": ("unit",),
     "test_vda5050.py": ("unit",),
     "test_vda5050_mqtt.py": ("mqtt",),
@@ -135,6 +138,10 @@ TEST_LAYERS = {
         "test_record_sqlite3_then_replay": ("bags", "dds"),
     },
     "test_cli.py": {"test_simulate_json": ("sim",)},
+    "test_cli_bad_input.py": {
+        "test_qpu_on_its_mock_plans_without_falling_back": ("sim",),
+        "test_json_stdout_is_only_json_even_with_a_banner_printing_backend": ("sim",),
+    },
     "test_detours.py": {
         name: ("sim",) for name in (
             "test_head_on_standoff_in_two_way_corridor_is_resolved",

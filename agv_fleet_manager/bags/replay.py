@@ -303,8 +303,10 @@ def _replay_epoch(data: BagInputs, ep: Epoch, cfg, cells, routes, results: list[
     cycle's result to ``results`` (and pass it to ``progress``) or why it was skipped to
     ``skipped``."""
     from ..control.factory import make_fleet_manager
+    from ..control.task_desk import TaskDesk
 
     manager = make_fleet_manager(cfg, data.plant, cells, routes)  # a fresh planner per epoch
+    desk = TaskDesk(manager)
     feed = InputFeed(data, ep)
 
     def task_of(a):
@@ -313,7 +315,7 @@ def _replay_epoch(data: BagInputs, ep: Epoch, cfg, cells, routes, results: list[
 
     try:
         for cycle in sorted(set(ep.cmds) | set(ep.status)):
-            res = _replay_cycle(manager, feed, task_of, ep, cycle, cfg, cells)
+            res = _replay_cycle(manager, desk, feed, task_of, ep, cycle, cfg, cells)
             if isinstance(res, str):
                 skipped.append(f"epoch {ep.index} cycle {cycle}: {res}")
                 continue
@@ -324,7 +326,7 @@ def _replay_epoch(data: BagInputs, ep: Epoch, cfg, cells, routes, results: list[
         manager.shutdown()
 
 
-def _replay_cycle(manager, feed: InputFeed, task_of, ep: Epoch, cycle: int, cfg,
+def _replay_cycle(manager, desk, feed: InputFeed, task_of, ep: Epoch, cycle: int, cfg,
                   cells) -> CycleResult | str:
     """Feed the inputs due at one recorded cycle, plan it, build its commands as the node
     does, compare them with the recorded ones, and hand out what the AGVs were told.
@@ -340,7 +342,8 @@ def _replay_cycle(manager, feed: InputFeed, task_of, ep: Epoch, cycle: int, cfg,
     t = t or (rec[0].stamp_s if rec else None)
     if t is None:
         return "its instant is not recorded"
-    _feed(manager, *feed.due(t, st, task_of))
+    _feed(desk, *feed.due(t, st, task_of), t)
+    desk.step(t, desk.unavailable(t, cfg.stale_after_s))  # as the node does, each cycle
     if st is not None and not st.agv_count:
         return "no plan: no AGV state"
     out = manager.plan_cycle(t, cycle, stale_after_s=cfg.stale_after_s,
@@ -389,11 +392,12 @@ def check_commands(cmds, cells, cfg) -> tuple[bool, str]:
     return res.ok, res.summary()
 
 
-def _feed(manager, tasks, states) -> None:
+def _feed(desk, tasks, states, t_s: float) -> None:
+    """The inputs due at instant ``t_s``, as the node takes them: tasks through the desk."""
     for _, task, _ in tasks:
-        manager.set_task(task)
+        desk.submit(task, t_s)
     for _, a, r, _ in states:
-        manager.report_state(r, a)
+        desk.manager.report_state(r, a)
 
 
 def compare_commands(recorded, replayed) -> list[str]:

@@ -32,9 +32,12 @@ topic                      type                         QoS (why)
 /agv/<id>/route_command    agv_fleet_msgs/RouteCommand  reliable, volatile, keep-last 2 (a lost
                                                         plan stops an AGV; an old one is
                                                         useless: it carries valid_for)
-/tasks                     agv_fleet_msgs/Task          reliable, transient-local, keep-last 100
-                                                        (a late or restarted planner gets every
-                                                        current task)
+/tasks                     agv_fleet_msgs/Task          reliable, transient-local, keep-all
+                                                        (no task is lost however many come at
+                                                        once; a late or restarted planner gets
+                                                        every task sent; each is answered)
+/tasks/status              agv_fleet_msgs/TaskStatus    reliable, volatile, keep-all (every
+                                                        answer and transition is delivered)
 /planner/status            agv_fleet_msgs/PlannerStatus reliable, transient-local, keep-last 10
                                                         (late joiners see the latest)
 /diagnostics               diagnostic_msgs/             reliable, volatile, keep-last 10

@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import math
 
-from agv_fleet_msgs.msg import AgvState, PlannerStatus, RouteCommand, Task, TimedWaypoint
+from agv_fleet_msgs.msg import (
+    AgvState,
+    PlannerStatus,
+    RouteCommand,
+    Task,
+    TaskStatus,
+    TimedWaypoint,
+)
 from builtin_interfaces.msg import Duration, Time
 
 from ..control.messages import CommandSpec, StateReport, TaskSpec, WaypointSpec
@@ -98,6 +105,14 @@ def task_msg(t: TaskSpec, stamp_s: float = 0.0) -> Task:
 
 def task_spec_from_msg(m: Task) -> TaskSpec:
     return TaskSpec(m.task_id, m.agv_id, tuple(m.stations), bool(m.loop), m.route)
+
+
+def task_status_msg(ev) -> TaskStatus:
+    """A :class:`~agv_fleet_manager.control.task_board.TaskEvent` as a TaskStatus."""
+    m = TaskStatus()
+    m.header.stamp = s_to_time(ev.stamp_s)
+    m.task_id, m.state, m.agv_id, m.reason = ev.task_id, str(ev.state), ev.agv_id, ev.reason
+    return m
 
 
 def status_msg(*, stamp_s: float, cycle: int, backend: str, solve_time_s: float,

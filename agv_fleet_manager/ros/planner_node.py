@@ -10,7 +10,11 @@ a worker with a deadline), and publishes commands, status and diagnostics.
 
 Topics (``/agv`` is ``agv_topic_prefix``): subscribes ``/agv/<id>/state`` (AgvState) and
 ``/tasks`` (Task); publishes ``/agv/<id>/route_command`` (RouteCommand),
-``/planner/status`` (PlannerStatus) and ``/diagnostics`` (DiagnosticArray). QoS: see
+``/planner/status`` (PlannerStatus), ``/tasks/status`` (TaskStatus: one message per answer
+and per transition of each task) and ``/diagnostics`` (DiagnosticArray). Services:
+``/planner/submit_tasks`` (SubmitTasks: one answer per task, in order) and
+``/planner/cancel_task`` (CancelTask). Tasks without ``agv_id`` are transport orders: the
+task desk (:class:`~agv_fleet_manager.control.task_desk.TaskDesk`) assigns them. QoS: see
 :mod:`agv_fleet_manager.ros`.
 
 Parameters: :data:`agv_fleet_manager.control.params.PLANNER_PARAMS` (``solver`` — any
@@ -27,7 +31,8 @@ import threading
 import time
 from dataclasses import replace
 
-from agv_fleet_msgs.msg import AgvState, PlannerStatus, RouteCommand, Task
+from agv_fleet_msgs.msg import AgvState, PlannerStatus, RouteCommand, Task, TaskStatus
+from agv_fleet_msgs.srv import CancelTask, SubmitTasks
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
@@ -35,6 +40,8 @@ from rclpy.node import Node
 from ..control.factory import make_fleet_manager, planner_controller
 from ..control.messages import InputProblem, build_commands, executed_working_rate
 from ..control.optimising import OptimisingController
+from ..control.task_board import TaskEvent, TaskState, TransitionError
+from ..control.task_desk import TaskDesk
 from ..core.cells import CellGraph
 from ..core.plant import load_plant
 from ..core.routes import RouteDatabase
@@ -103,7 +110,9 @@ class PlannerNode(Node):
         self.manager = make_fleet_manager(cfg, self.plant, self.cells, self.routes,
                                           self._factory(cfg.solver, cfg))
         self.tracker = self.manager.tracker
+        self.desk = TaskDesk(self.manager)
         self.problems = ProblemLog(self.get_logger())
+        self._task_pub_lock = threading.Lock()
         prefix = cfg.agv_topic_prefix
         self._cmd_pubs = {a: self.create_publisher(RouteCommand, qos.command_topic(prefix, a),
                                                    qos.command_qos()) for a in cfg.agv_ids}
@@ -116,6 +125,10 @@ class PlannerNode(Node):
                                      lambda m, a=a: self._on_state(m, a),
                                      qos.state_latest_reader_qos())
         self.create_subscription(Task, qos.TASK_TOPIC, self._on_task, qos.task_qos())
+        self._task_status_pub = self.create_publisher(TaskStatus, qos.TASK_STATUS_TOPIC,
+                                                      qos.task_status_qos())
+        self.create_service(SubmitTasks, qos.SUBMIT_TASKS_SERVICE, self._on_submit_tasks)
+        self.create_service(CancelTask, qos.CANCEL_TASK_SERVICE, self._on_cancel_task)
         self._state_topic_re = re.compile(re.escape(prefix) + r"/([^/]+)/state$")
         self.add_on_set_parameters_callback(self._validate_params)
         self.add_post_set_parameters_callback(self._apply_params)
@@ -159,13 +172,47 @@ class PlannerNode(Node):
         if p is not None:
             self.problems.add(p)
 
+    def _submit(self, msg: Task) -> TaskEvent:
+        ev = self.desk.submit(convert.task_spec_from_msg(msg), self._now_s())
+        if ev.state == TaskState.REJECTED:
+            self.problems.add(InputProblem("bad_task", msg.agv_id or "?",
+                                           f"task {ev.task_id!r} rejected: {ev.reason}"))
+        return ev
+
     def _on_task(self, msg: Task) -> None:
-        """Adopt a task (for a known AGV)."""
-        p = self.manager.set_task(convert.task_spec_from_msg(msg))
-        if p is not None:
-            self.problems.add(p)
-        else:
-            self.get_logger().info(f"task {msg.task_id!r} for {msg.agv_id}")
+        """Submit a task to the desk; its answer and lifecycle go out on /tasks/status."""
+        ev = self._submit(msg)
+        if ev.state == TaskState.ACCEPTED and not ev.reason:
+            self.get_logger().info(f"task {msg.task_id!r} accepted"
+                                   + (f" for {msg.agv_id}" if msg.agv_id else
+                                      " (transport order: an AGV will be assigned)"))
+        self._publish_task_events()
+
+    def _on_submit_tasks(self, req, resp):
+        """Service: one answer per task, in order (also published on /tasks/status)."""
+        answers = [self._submit(t) for t in req.tasks]
+        resp.answers = [convert.task_status_msg(ev) for ev in answers]
+        self._publish_task_events()
+        return resp
+
+    def _on_cancel_task(self, req, resp):
+        now = self._now_s()
+        try:
+            ev = self.desk.cancel(req.task_id, now, reason=req.reason or "cancelled on request")
+            resp.ok = True
+        except TransitionError as exc:  # unknown, or finished already
+            rec = self.desk.state_of(req.task_id)
+            ev = TaskEvent(req.task_id, rec.state if rec is not None else TaskState.REJECTED,
+                           rec.agv_id if rec is not None else "", str(exc), now)
+            resp.ok = False
+        resp.status = convert.task_status_msg(ev)
+        self._publish_task_events()
+        return resp
+
+    def _publish_task_events(self) -> None:
+        with self._task_pub_lock:
+            for ev in self.desk.drain_events():
+                self._task_status_pub.publish(convert.task_status_msg(ev))
 
     def _on_timer(self) -> None:
         """Hand the cycle instant to the cycle thread (never plans here)."""
@@ -263,6 +310,8 @@ class PlannerNode(Node):
         synced = self.tracker.wait_fresh(t, cfg.stale_after_s, cfg.state_sync_timeout_s)
         for p in self._unknown_topics():
             self.problems.add(p)
+        self.desk.step(t, self.desk.unavailable(t, cfg.stale_after_s))
+        self._publish_task_events()
         self._cycle += 1
         cycle = self._cycle
         decision = self.manager.plan_cycle(t, cycle, stale_after_s=cfg.stale_after_s,

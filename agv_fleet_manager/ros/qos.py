@@ -5,6 +5,9 @@ from __future__ import annotations
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 TASK_TOPIC = "/tasks"
+TASK_STATUS_TOPIC = "/tasks/status"
+SUBMIT_TASKS_SERVICE = "/planner/submit_tasks"
+CANCEL_TASK_SERVICE = "/planner/cancel_task"
 STATUS_TOPIC = "/planner/status"
 DIAGNOSTICS_TOPIC = "/diagnostics"
 CLOCK_TOPIC = "/clock"
@@ -18,9 +21,9 @@ def command_topic(prefix: str, agv_id: str) -> str:
     return f"{prefix}/{agv_id}/route_command"
 
 
-def _qos(depth: int, reliable: bool, latched: bool) -> QoSProfile:
+def _qos(depth: int, reliable: bool, latched: bool, keep_all: bool = False) -> QoSProfile:
     return QoSProfile(
-        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        history=HistoryPolicy.KEEP_ALL if keep_all else HistoryPolicy.KEEP_LAST, depth=depth,
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
     )
@@ -50,9 +53,19 @@ def command_qos() -> QoSProfile:
 
 
 def task_qos() -> QoSProfile:
-    """Tasks: reliable and latched with room for one per AGV, so a planner that starts (or
-    restarts) late gets every current task."""
-    return _qos(100, True, True)
+    """Tasks: reliable, latched and keep-all (writers and readers), so that no task is lost
+    however many come at once (the writer waits for the reader instead of overwriting) and
+    a planner that starts (or restarts) late gets every task its publishers have sent; the
+    planner answers each on :data:`TASK_STATUS_TOPIC` (a task it already knows is answered
+    with its state, not queued again). A publisher keeps what it has sent for late joiners:
+    for a long-lived feed of many tasks use the ``submit_tasks`` service instead."""
+    return _qos(100, True, True, keep_all=True)
+
+
+def task_status_qos() -> QoSProfile:
+    """Task status events: reliable and keep-all (every answer and transition is delivered;
+    one message per event), volatile (the service answers a submitter directly)."""
+    return _qos(1000, True, False, keep_all=True)
 
 
 def status_qos() -> QoSProfile:
