@@ -59,7 +59,8 @@ class Run:
 
         self.fm.observe_step = recording
         self.actions = {}  # cycle -> callable run before that cycle's desk step
-        self.each_cycle = None  # callable run before every cycle's desk step
+        self.each_cycle = None  # callable run after every cycle's desk step
+        self.before_step = None  # callable run before it (what the AGV reports)
 
     def now(self):
         return self.cycles * CFG.period_s
@@ -76,6 +77,8 @@ class Run:
             act = self.actions.pop(self.cycles, None)
             if act is not None:
                 act()
+            if self.before_step is not None:
+                self.before_step()
             self.step()
             if self.each_cycle is not None:
                 self.each_cycle()
@@ -221,3 +224,30 @@ def test_ten_thousand_tasks_at_once_get_ten_thousand_answers():
     assert c["active"] == 4 and c["accepted"] == 10_000 - 4
     assert len(run.desk.drain_events()) == 0  # all were taken by step()
     assert sum(e.state == S.ACCEPTED for e in run.events) == 10_000
+
+
+def test_the_next_leg_waits_while_the_agv_works_at_its_station():
+    """An AGV that reports STATUS_WORKING (a pick) at its station gets its next leg only
+    once it stops working."""
+    run = Run(n_agvs=1)
+    v = run.fm.vehicles[0]
+    t = TaskSpec("pd", v.agv_id, ("s00", "s07"), loop=False)
+    run.desk.submit(t, 0.0)
+    pick = run.cells.node_cell[run.plant.stations["s00"]]
+    seen = []  # (cycle, cell, leg station) while it works
+    work = {"left": 4}
+
+    def at_station():
+        leg = run.desk._legs.get(v.agv_id)
+        if v.cell == pick and work["left"] > 0:
+            v.working = True  # as the tracker sets it from the AGV's report
+            work["left"] -= 1
+            seen.append((run.cycles, leg.leg.stations if leg else None))
+        else:
+            v.working = False
+    run.before_step = at_station
+    run.run(max_s=600)
+    assert len(seen) == 4 and all(st == ("s00",) for _, st in seen), seen
+    life = _lifecycles(run.events)
+    assert life["pd"][-1].state == S.DONE
+    assert run.visited_in_order(v.agv_id, t.stations, 0.0, life["pd"][-1].stamp_s)

@@ -13,6 +13,7 @@ from ..core.types import FleetSnapshot, Plan
 EPS_T = 1e-6  # s: stamps closer than this are the same instant
 
 STATUS_IDLE, STATUS_MOVING, STATUS_HOLDING, STATUS_ERROR = 0, 1, 2, 3
+STATUS_WORKING = 4  # at a station, executing a station action (pick, drop): stands there
 
 
 @dataclass(frozen=True)
@@ -77,9 +78,10 @@ def check_state_report(r: StateReport, topic_agv: str | None = None) -> InputPro
     if r.speed_mps < 0:
         return InputProblem("malformed", who, f"speed_mps = {r.speed_mps} is negative; "
                             "report the speed magnitude (>= 0)")
-    if r.status not in (STATUS_IDLE, STATUS_MOVING, STATUS_HOLDING, STATUS_ERROR):
+    if r.status not in (STATUS_IDLE, STATUS_MOVING, STATUS_HOLDING, STATUS_ERROR,
+                        STATUS_WORKING):
         return InputProblem("malformed", who, f"status = {r.status} is not one of "
-                            "AgvState.STATUS_* (0..3)")
+                            "AgvState.STATUS_* (0..4)")
     return None
 
 

@@ -17,7 +17,9 @@ calls only (``set_task``, ``vehicles``).
   (the fleet manager gets a one-station :class:`~.messages.TaskSpec` with the task's id), so
   a detour that passes a later station first never counts as arriving there; the next leg is
   handed out at the first cycle after the AGV stands at its station (for a pick or a drop it
-  stops there anyway). Looping tasks and routes go to the fleet manager whole; a looping task
+  stops there anyway), and once it no longer reports ``STATUS_WORKING`` (a vehicle doing
+  its pick or drop: the VDA 5050 bridge reports the station actions it attached so).
+  Looping tasks and routes go to the fleet manager whole; a looping task
   stays ``active`` until it is superseded or cancelled, a route that ends is ``done`` at its
   end.
 * **Cancel** (:meth:`TaskDesk.cancel`): the task is ``cancelled`` at once; an AGV that holds
@@ -189,8 +191,10 @@ class TaskDesk:
 
     @staticmethod
     def _arrived(v) -> bool:
-        """At the end of its (non-looping) route and not busy with a maneuver."""
-        if v.maneuver is not None or v.aside or v.path is None or v.loop_start is not None:
+        """At the end of its (non-looping) route, not busy with a maneuver, and not working
+        at the station (a pick or drop it reports as STATUS_WORKING)."""
+        if (v.maneuver is not None or v.aside or v.path is None or v.loop_start is not None
+                or v.working):
             return False
         return v.done or v.index >= len(v.path) - 1
 

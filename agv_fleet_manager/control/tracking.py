@@ -20,6 +20,7 @@ from ..core.types import AgvSnapshot, FleetSnapshot, PlanningConfig
 from .messages import (
     EPS_T,
     STATUS_ERROR,
+    STATUS_WORKING,
     CommandSpec,
     InputProblem,
     StateReport,
@@ -182,6 +183,8 @@ class FleetTracker:
                 tr.heard_s = max(tr.heard_s, r.stamp_s)
             if problem is None:
                 problem = self._apply_pose(tr, r)
+                if problem is None and r.stamp_s >= tr.stamp_s - EPS_T:
+                    tr.working = r.status == STATUS_WORKING
                 if problem is None and r.status == STATUS_ERROR:
                     problem = InputProblem(
                         "agv_error", tr.agv_id, f"it reports STATUS_ERROR at cell {tr.cell} "

@@ -36,6 +36,7 @@ class Vehicle:
     heard_s: float = -math.inf  # stamp of the newest report of any kind (replay input)
     task_problem: str = ""
     command: CommandSpec | None = None  # the last command sent to it
+    working: bool = False  # its newest report says STATUS_WORKING (a pick or drop going on)
     # -- coordination (detours, standoffs, maneuvers; see .coordination)
     still_steps: int = 0  # steps in a row it had a task and did not move
     aside: bool = False  # moved off its goal to let another pass; on its way back

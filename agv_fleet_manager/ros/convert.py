@@ -107,11 +107,14 @@ def task_spec_from_msg(m: Task) -> TaskSpec:
     return TaskSpec(m.task_id, m.agv_id, tuple(m.stations), bool(m.loop), m.route)
 
 
-def task_status_msg(ev) -> TaskStatus:
-    """A :class:`~agv_fleet_manager.control.task_board.TaskEvent` as a TaskStatus."""
+def task_status_msg(ev, spec: TaskSpec | None = None) -> TaskStatus:
+    """A :class:`~agv_fleet_manager.control.task_board.TaskEvent` as a TaskStatus, with the
+    task as accepted (``spec``; None: a rejected task, not kept)."""
     m = TaskStatus()
     m.header.stamp = s_to_time(ev.stamp_s)
     m.task_id, m.state, m.agv_id, m.reason = ev.task_id, str(ev.state), ev.agv_id, ev.reason
+    if spec is not None:
+        m.stations, m.loop, m.route = list(spec.stations), bool(spec.loop), spec.route
     return m
 
 

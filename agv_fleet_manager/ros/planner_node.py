@@ -191,7 +191,7 @@ class PlannerNode(Node):
     def _on_submit_tasks(self, req, resp):
         """Service: one answer per task, in order (also published on /tasks/status)."""
         answers = [self._submit(t) for t in req.tasks]
-        resp.answers = [convert.task_status_msg(ev) for ev in answers]
+        resp.answers = [self._status_of(ev) for ev in answers]
         self._publish_task_events()
         return resp
 
@@ -205,14 +205,18 @@ class PlannerNode(Node):
             ev = TaskEvent(req.task_id, rec.state if rec is not None else TaskState.REJECTED,
                            rec.agv_id if rec is not None else "", str(exc), now)
             resp.ok = False
-        resp.status = convert.task_status_msg(ev)
+        resp.status = self._status_of(ev)
         self._publish_task_events()
         return resp
+
+    def _status_of(self, ev: TaskEvent) -> TaskStatus:
+        rec = self.desk.state_of(ev.task_id) if ev.state != TaskState.REJECTED else None
+        return convert.task_status_msg(ev, rec.spec if rec is not None else None)
 
     def _publish_task_events(self) -> None:
         with self._task_pub_lock:
             for ev in self.desk.drain_events():
-                self._task_status_pub.publish(convert.task_status_msg(ev))
+                self._task_status_pub.publish(self._status_of(ev))
 
     def _on_timer(self) -> None:
         """Hand the cycle instant to the cycle thread (never plans here)."""

@@ -4,6 +4,8 @@ uint8 STATUS_IDLE=0
 uint8 STATUS_MOVING=1
 uint8 STATUS_HOLDING=2
 uint8 STATUS_ERROR=3
+uint8 STATUS_WORKING=4        # at a station, executing a station action (pick, drop): it
+                              # stands there until it reports another status
 
 std_msgs/Header header        # stamp = time of the measurement; frame_id = map frame
 string agv_id

@@ -7,3 +7,8 @@ string task_id
 string state                  # accepted, rejected, assigned, active, done, failed, cancelled
 string agv_id                 # AGV holding the task ('' when none)
 string reason                 # why: rejected, failed, cancelled, requeued, duplicate ('' otherwise)
+# The task as accepted (empty in a 'rejected' answer): a station-to-station order (two or
+# more stations, loop false) is picked up at its first station and dropped at its last.
+string[] stations
+bool loop
+string route
