@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Transport orders end to end (issue 16 item 4): random station-to-station orders on a
-generated warehouse, assigned by :class:`~agv_fleet_manager.control.assignment.
-TransportAssigner`, tracked by a :class:`~agv_fleet_manager.control.task_board.TaskBoard`,
-driven by the real :class:`~agv_fleet_manager.control.fleet.FleetManager` in the simulator.
+generated warehouse, submitted at once to the planner's
+:class:`~agv_fleet_manager.control.task_desk.TaskDesk` (the board, the assignment by travel
+time, the legs), driven by the real :class:`~agv_fleet_manager.control.fleet.FleetManager`
+in the simulator; the host calls ``TaskDesk.step`` every cycle, as the planner node does.
 Measures and prints; never fails on a result.
 
     .venv/bin/python benchmarks/transport_orders.py [--agvs 100] [--orders 1000]
@@ -10,18 +11,15 @@ Measures and prints; never fails on a result.
         [--backend greedy] [--max-time 20000] [--unreachable-timeout 60]
         [--active-timeout 3000] [--out out/results/transport_orders.json]
 
-A stub host stands in for the planner node: after every cycle it reports arrivals to the
-board, runs one assignment round and hands the new tasks to the fleet manager, using only
-its public interface: ``set_task`` (a ``TaskSpec`` for the pickup), the ``tasks`` source the
-fleet manager asks for an AGV's next goal when it arrives (the drop), and its ``vehicles``.
-Each order is driven as two legs because with detours on, ``FleetManager`` counts a task
-route as arrived wherever it passes its last station, also before its first one.
+Independent check: every AGV's cell at every time step is recorded outside the desk and the
+fleet manager; an order counted done whose AGV the trace does not show at its pickup, then
+at its drop, while it held the order, is counted in
+``done_without_visiting_its_stations_in_order``.
 
 ``--unreachable`` orders use a station on a node no lane reaches (half as their only station:
 no AGV can reach it, they fail after the unreachable timeout; half as the drop: they fail at
-once, no route); ``--cancel``
-orders are cancelled at random times (an AGV already on its way stops at the end of its
-current leg: the fleet manager has no call that takes a task off an AGV).
+once, no route); ``--cancel`` orders are cancelled at random times (an AGV already on its way
+drives on to the station of its current leg and parks there).
 """
 
 from __future__ import annotations
@@ -37,21 +35,16 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agv_fleet_manager.control.assignment import (  # noqa: E402
-    AssignmentPolicy,
-    FreeAgv,
-    TransportAssigner,
-)
+from agv_fleet_manager.control.assignment import AssignmentPolicy  # noqa: E402
 from agv_fleet_manager.control.detours import DetourPolicy  # noqa: E402
 from agv_fleet_manager.control.factory import make_controller  # noqa: E402
 from agv_fleet_manager.control.messages import TaskSpec  # noqa: E402
 from agv_fleet_manager.control.task_board import (  # noqa: E402
     BoardLimits,
-    TaskBoard,
-    TaskCatalog,
     TaskEvent,
     TaskState,
 )
+from agv_fleet_manager.control.task_desk import TaskDesk  # noqa: E402
 from agv_fleet_manager.control.tasks import TaskSource  # noqa: E402
 from agv_fleet_manager.core import CellGraph, PlanningConfig  # noqa: E402
 from agv_fleet_manager.core.generators import warehouse_plant  # noqa: E402
@@ -61,27 +54,10 @@ from agv_fleet_manager.sim.simulator import Simulator  # noqa: E402
 ISLAND = "island"  # a station on a node without lanes
 
 
-class LegFeed(TaskSource):
-    """The fleet manager's arrival hook: at an order's pickup the AGV gets its next station
-    as its goal; at the last one it parks, and the host hears that the order is done. An
-    arrival elsewhere than the station expected is counted in ``wrong``."""
-
-    def __init__(self):
-        self.legs: dict[str, list[str]] = {}  # AGV -> nodes to visit, the current goal first
-        self.arrived: list[str] = []  # AGVs that reached their order's last station
-        self.wrong: list[tuple[str, str, str]] = []  # (AGV, arrived at, expected)
+class Parks(TaskSource):
+    """No goals of its own: an AGV that arrives parks (the task desk gives the tasks)."""
 
     def next_goal(self, agv_id, at_node):
-        rest = self.legs.get(agv_id)
-        if rest is None:  # no order (its start, or its order was cancelled): it parks
-            return None
-        expected = rest.pop(0)
-        if at_node != expected:
-            self.wrong.append((agv_id, at_node, expected))
-        if rest:
-            return rest[0]
-        del self.legs[agv_id]
-        self.arrived.append(agv_id)
         return None
 
 
@@ -114,61 +90,68 @@ def make_orders(plant, n: int, n_unreachable: int, seed: int) -> list[TaskSpec]:
     return out
 
 
-class StubHost:
-    """What the planner node will do, per cycle (see the module docstring)."""
+class Host:
+    """What the planner node does each cycle (``TaskDesk.step``), plus the independent trace:
+    every AGV's cell at every time step, recorded outside the desk and the fleet manager."""
 
-    def __init__(self, sim: Simulator, feed: LegFeed, board: TaskBoard,
-                 assigner: TransportAssigner):
-        self.sim, self.feed, self.board, self.assigner = sim, feed, board, assigner
-        self.fm = sim.manager
+    def __init__(self, sim: Simulator, desk: TaskDesk):
+        self.sim, self.desk, self.fm = sim, desk, sim.manager
         self.events: list[TaskEvent] = []
         self.round_ms: list[float] = []
+        self.trace: dict[str, list[tuple[float, int]]] = {v.agv_id: [] for v in self.fm.vehicles}
+        observe = self.fm.observe_step
 
-    def free(self) -> list[FreeAgv]:
-        busy = self.board.busy_agvs()
-        locs = self.fm.cells.locations
-        return [FreeAgv(v.agv_id, v.cell) for v in self.fm.vehicles
-                if v.done and v.maneuver is None and v.agv_id not in busy
-                and v.agv_id not in self.feed.legs and locs[v.cell].v is None]
+        def recording(cells_now, time_s):
+            for v, c in zip(self.fm.vehicles, cells_now):
+                tr = self.trace[v.agv_id]
+                if not tr or tr[-1][1] != int(c):
+                    tr.append((time_s, int(c)))
+            return observe(cells_now, time_s)
+
+        self.fm.observe_step = recording
 
     def cycle(self, now_s: float) -> None:
-        for agv in self.feed.arrived:
-            held = self.board.held_by(agv)
-            if held is not None:
-                self.board.finish(held.task_id, now_s)
-        self.feed.arrived.clear()
-        for ev in self.board.tick(now_s):  # active timeouts (no AGV goes bad here)
-            self.feed.legs.pop(ev.agv_id, None)
         t0 = time.perf_counter()
-        d = self.assigner.dispatch(self.board, self.free(), now_s)
+        self.desk.step(now_s)
         self.round_ms.append((time.perf_counter() - t0) * 1e3)
-        for a in d.assignments:
-            self.hand_out(a.task_id, a.agv_id, a.spec, now_s)
-        self.events += self.board.drain_events()
-
-    def hand_out(self, task_id: str, agv_id: str, spec: TaskSpec, now_s: float) -> None:
-        st = self.fm.cells.plant.stations
-        self.feed.legs[agv_id] = [st[s] for s in spec.stations]
-        pickup = TaskSpec(f"{task_id}/pickup", agv_id, spec.stations[:1], loop=False)
-        problem = self.fm.set_task(pickup)
-        v = self.fm.vehicles[self.fm.by_id[agv_id]]
-        if problem is not None or v.path is None:
-            self.feed.legs.pop(agv_id, None)
-            why = problem or v.task_problem
-            self.board.fail(task_id, f"refused: the fleet manager says {why}", now_s)
-        else:
-            self.board.start(task_id, now_s)
+        self.events += self.desk.drain_events()
 
     def cancel(self, task_id: str, now_s: float) -> None:
-        rec = self.board.get(task_id)
+        rec = self.desk.state_of(task_id)
         if rec is not None and rec.state not in (TaskState.DONE, TaskState.FAILED,
                                                  TaskState.CANCELLED):
-            ev = self.board.cancel(task_id, now_s)
-            self.feed.legs.pop(ev.agv_id, None)  # it stops at the end of its current leg
+            self.desk.cancel(task_id, now_s)
+            self.events += self.desk.drain_events()
 
     def open_orders(self) -> int:
-        c = self.board.counts()
+        c = self.desk.board.counts()
         return c[TaskState.ACCEPTED] + c[TaskState.ASSIGNED] + c[TaskState.ACTIVE]
+
+    def wrong(self, specs) -> list[str]:
+        """Done orders whose AGV the trace does not show at the pickup, then at the drop,
+        while it held the order (the independent check)."""
+        by = {s.task_id: s for s in specs}
+        held: dict[str, tuple[str, float]] = {}
+        out = []
+        st, nc = self.fm.cells.plant.stations, self.fm.cells.node_cell
+        for ev in self.events:
+            if ev.state == TaskState.ACTIVE:
+                held[ev.task_id] = (ev.agv_id, ev.stamp_s)
+            elif ev.state == TaskState.DONE:
+                agv, t0 = held[ev.task_id]
+                want = [nc[st[x]] for x in by[ev.task_id].stations]
+                tr = self.trace[agv]  # (time it entered a cell, cell)
+                before = [c for t, c in tr if t < t0 - 1e-9]
+                seq = before[-1:] + [c for t, c in tr if t0 - 1e-9 <= t <= ev.stamp_s + 1e-9]
+                k = 0
+                for c in seq:  # where it stood when it took the order, then where it went
+                    if k < len(want) and c == want[k]:
+                        k += 1
+                        if k < len(want) and want[k] == c:  # pickup and drop on one node
+                            k += 1
+                if k < len(want):
+                    out.append(ev.task_id)
+        return out
 
 
 def run(agvs: int = 100, orders: int = 1000, stations: int = 60, aisles: int = 10,
@@ -182,16 +165,15 @@ def run(agvs: int = 100, orders: int = 1000, stations: int = 60, aisles: int = 1
     cells = CellGraph(plant, cfg.cell_length_m)
     starts = separated_starts(plant, agvs, 2.0, seed,
                               candidates=[n for n in plant.graph.nodes if n != ISLAND])
-    feed = LegFeed()
     sim = Simulator(plant, cells, cfg, make_controller(backend, plant, cells, cfg, seed=seed),
-                    starts=starts, tasks=feed, detours=DetourPolicy())
-    board = TaskBoard(TaskCatalog.of_plant(plant, starts),
-                      BoardLimits(keep_final=10 * orders, active_timeout_s=active_timeout_s))
-    assigner = TransportAssigner(cells, cfg.speed_mps,
-                                 AssignmentPolicy(unreachable_timeout_s=unreachable_timeout_s))
-    host = StubHost(sim, feed, board, assigner)
+                    starts=starts, tasks=Parks(), detours=DetourPolicy())
+    desk = TaskDesk(sim.manager,
+                    BoardLimits(keep_final=10 * orders, active_timeout_s=active_timeout_s),
+                    AssignmentPolicy(unreachable_timeout_s=unreachable_timeout_s))
+    host = Host(sim, desk)
     specs = make_orders(plant, orders, unreachable, seed)
-    answers = board.submit_many(specs, 0.0)
+    answers = desk.submit_many(specs, 0.0)
+    host.events += desk.drain_events()
     rng = np.random.default_rng(seed + 2)
     cancels = {int(c): specs[int(i)].task_id for c, i in zip(
         rng.integers(0, 200, size=cancel), rng.choice(len(specs), size=cancel, replace=False))}
@@ -210,7 +192,7 @@ def run(agvs: int = 100, orders: int = 1000, stations: int = 60, aisles: int = 1
     return summary(host, answers, specs, res, w0), host.events, specs
 
 
-def summary(host: StubHost, answers, specs, res, w0: float) -> dict:
+def summary(host: Host, answers, specs, res, w0: float) -> dict:
     finals: dict[str, TaskEvent] = {}
     for ev in host.events:
         if ev.state in (TaskState.DONE, TaskState.FAILED, TaskState.CANCELLED):
@@ -232,7 +214,7 @@ def summary(host: StubHost, answers, specs, res, w0: float) -> dict:
         **by, "failed_by_reason": kinds, "open_at_end": host.open_orders(),
         "lost": len(specs) - len(finals) - host.open_orders(),
         "legs_done_by_fleet_manager": host.fm.tasks_done,
-        "wrong_arrivals": len(host.feed.wrong),
+        "done_without_visiting_its_stations_in_order": len(host.wrong(specs)),
         "stuck_at_end": sum(not v.done and v.still_steps * host.fm.config.dt_s >= 60.0
                             for v in host.fm.vehicles),
         "maneuvers": host.fm.maneuver_stats,

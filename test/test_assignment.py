@@ -323,7 +323,7 @@ def test_simulated_orders_through_the_fleet_manager_all_end_none_lost():
     assert s["answered"] == s["accepted"] == len(specs) == 32
     assert s["lost"] == 0 and s["open_at_end"] == 0
     assert s["done"] + s["failed"] + s["cancelled"] == len(specs)
-    assert s["wrong_arrivals"] == 0 and s["collisions"] == 0
+    assert s["done_without_visiting_its_stations_in_order"] == 0 and s["collisions"] == 0
     assert s["failed_by_reason"].get("no route") == 1
     assert s["failed_by_reason"].get("unreachable") == 1
     assert s["done"] >= 20

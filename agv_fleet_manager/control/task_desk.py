@@ -173,7 +173,7 @@ class TaskDesk:
                 self._park(v)  # a cancelled endless task: stop where it is
                 del self._legs[agv]
                 continue
-            if not self._arrived(v):
+            if not self._arrived(v, leg.leg):
                 continue
             if leg.rest and leg.task_id:
                 nxt = TaskSpec(leg.task_id, agv, leg.rest[:1], loop=False)
@@ -189,13 +189,17 @@ class TaskDesk:
             if leg.task_id:
                 self.board.finish(leg.task_id, now_s)
 
-    @staticmethod
-    def _arrived(v) -> bool:
-        """At the end of its (non-looping) route, not busy with a maneuver, and not working
-        at the station (a pick or drop it reports as STATUS_WORKING)."""
-        if (v.maneuver is not None or v.aside or v.path is None or v.loop_start is not None
-                or v.working):
+    def _arrived(self, v, leg: TaskSpec) -> bool:
+        """At the end of its (non-looping) route, which is the leg's station (not a refuge
+        it gives way in, not a move-aside), not busy with a maneuver, and not working at
+        the station (a pick or drop it reports as STATUS_WORKING)."""
+        if (v.maneuver is not None or v.aside or v.yield_to is not None or v.path is None
+                or v.loop_start is not None or v.working):
             return False
+        if leg.stations:
+            cells = self.manager.cells
+            if v.cell != cells.node_cell[cells.plant.stations[leg.stations[-1]]]:
+                return False
         return v.done or v.index >= len(v.path) - 1
 
     def _park(self, v) -> None:
