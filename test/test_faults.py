@@ -263,6 +263,15 @@ def test_jump_off_the_plant_is_reported_as_off_plant(bad_input):
     assert any("agv08" in s["stale"] for s in obs.statuses), obs.summary()
 
 
+def test_future_s_is_reported_as_such(future):
+    assert named_with(future, "agv05", r"future"), future.text()[:800]
+
+
+def test_share_id_is_detected_and_reported(share_id):
+    assert named_with(share_id, "agv09", DUPLICATE), share_id.text()[:800]
+    no_near_miss(share_id)
+
+
 # -- what the node does wrong today (issue 15), as it should be -----------------------------
 
 
@@ -273,13 +282,6 @@ def test_delay_s_within_stale_after_does_not_hold_back_the_cycle(delay_short):
     got = obs.commanded()
     assert obs.statuses and all(got.get(s["cycle"]) == len(IDS) for s in obs.statuses), \
         obs.summary()
-
-
-@pytest.mark.xfail(strict=True, reason="issue 15 item 1: a state stamped in the future is "
-                   "not reported")
-def test_future_s_is_reported_as_such(future):
-    assert named_with(future, "agv05", r"future"), future.text()[:800]
-
 
 
 @pytest.mark.xfail(strict=True, reason="issue 15 item 1: AGVs reporting at 1 Hz get no "
@@ -316,13 +318,6 @@ def test_too_fast_is_flagged_non_compliant(too_fast):
 def test_off_route_is_flagged_non_compliant(off_route):
     assert named_with(off_route, "agv01", NONCOMPLIANT), off_route.text()[:800]
     no_near_miss(off_route)
-
-
-@pytest.mark.xfail(strict=True, reason="issue 15 item 3: a second publisher of an AGV's id is "
-                   "not noticed")
-def test_share_id_is_detected_and_reported(share_id):
-    assert named_with(share_id, "agv09", DUPLICATE), share_id.text()[:800]
-    no_near_miss(share_id)
 
 
 @pytest.mark.xfail(strict=True, reason="issue 15 item 2: an unexpected closeness holds the "

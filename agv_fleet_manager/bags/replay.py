@@ -351,8 +351,9 @@ def _replay_cycle(manager, desk, feed: InputFeed, task_of, ep: Epoch, cycle: int
                              require_all=cfg.require_all_agvs).outcome
     if out is None:
         return "no plan: no usable AGV state"
-    cmds = build_commands(out.plan, t, cells, cfg.planning.dt_s,
-                          cfg.command_validity_s, cycle, cfg.frame_id)
+    cmds = [c for c in build_commands(out.plan, t, cells, cfg.planning.dt_s,
+                                      cfg.command_validity_s, cycle, cfg.frame_id)
+            if not manager.is_ghost(c.agv_id)]  # the node publishes none for those either
     note, diffs = "", []
     if st is not None and st.backend == "previous":  # the node's late plan
         manager.discard()

@@ -180,14 +180,16 @@ class FleetManager:
                     self._check_arrival(v, v.stamp_s)
             return p
 
-    def report_state(self, r: StateReport, topic_agv: str | None = None
-                     ) -> InputProblem | None:
-        """Take an AGV's state report; returns the problem when it is unusable."""
+    def report_state(self, r: StateReport, topic_agv: str | None = None,
+                     now_s: float | None = None) -> InputProblem | None:
+        """Take an AGV's state report (``now_s``: the host's clock on arrival, to refuse
+        stamps in the future or far in the past); returns the problem when it is
+        unusable."""
         with self.tracker.lock:
             i = self.by_id.get(topic_agv or r.agv_id)
             v = self.vehicles[i] if i is not None else None
             before = (v.cell, v.stamp_s) if v is not None else None
-            p = self.tracker.update_state(r, topic_agv)
+            p = self.tracker.update_state(r, topic_agv, now_s)
             if p is None and v is not None and v.stamp_s == r.stamp_s and before[0] is not None:
                 # standing still before the first cycle is not waiting: no one was told to go
                 since = before[1] if self._first_cycle_s is None else max(before[1],
@@ -225,11 +227,11 @@ class FleetManager:
         obstacles; never-seen ones are left out (then the rules wait until all are seen)."""
         base = self.tracker.snapshot(now_s, cycle, stale_after_s)
         if base.missing:
-            return base
+            return self._ghosts(base)
         if self._first_cycle_s is None:
             self._first_cycle_s = now_s
         if self.coordinator is None:
-            return replace(base, snapshot=self._blocks(base.snapshot))
+            return self._ghosts(replace(base, snapshot=self._blocks(base.snapshot)))
         with self.tracker.lock:
             stale = set(base.stale)
             fixed = frozenset(i for i, v in enumerate(self.vehicles)
@@ -240,8 +242,33 @@ class FleetManager:
             keep = fixed | {i for i, v in enumerate(self.vehicles) if v.loop}
         entries = tuple(base.snapshot.agvs[i] if i in keep else a
                         for i, a in enumerate(snap.agvs))
-        return replace(base, snapshot=self._blocks(FleetSnapshot(entries, time_s=now_s,
-                                                                 cycle=cycle)))
+        return self._ghosts(replace(base, snapshot=self._blocks(
+            FleetSnapshot(entries, time_s=now_s, cycle=cycle))))
+
+    GHOST = "\u2020"  # ids of obstacle entries for the other places of a duplicate id
+
+    def is_ghost(self, agv_id: str) -> bool:
+        """An obstacle entry of :meth:`cycle_snapshot` that is no AGV (gets no command)."""
+        return agv_id not in self.by_id and self.GHOST in agv_id
+
+    def _ghosts(self, res: SnapshotResult) -> SnapshotResult:
+        """The snapshot with a fixed obstacle at each other place an AGV with a duplicate id
+        reports from (:meth:`FleetTracker._duplicate`): the unknown vehicle there is kept
+        clear of like any obstacle."""
+        extra = []
+        with self.tracker.lock:
+            for v in self.vehicles:
+                if v.ghost_cells and v.bad is not None and v.bad.kind == "duplicate_id":
+                    extra += [AgvSnapshot(f"{v.agv_id}{self.GHOST}{k}", (int(c),), active=False)
+                              for k, c in enumerate(sorted(v.ghost_cells))]
+        if not extra:
+            return res
+        snap = res.snapshot
+        return replace(res, snapshot=FleetSnapshot(snap.agvs + tuple(extra),
+                                                   time_s=snap.time_s, cycle=snap.cycle),
+                       notes=res.notes + tuple(f"{e.agv_id}: obstacle at cell "
+                                               f"{e.path_ahead[0]} (duplicate id)"
+                                               for e in extra))
 
     def _blocks(self, snap: FleetSnapshot) -> FleetSnapshot:
         """The block rule: each path cut where the AGV would enter an aisle or spur it has
@@ -341,10 +368,10 @@ class FleetManager:
         if self.coordinator is None:
             return
         ids = tuple(v.agv_id for v in self.vehicles)
-        if tuple(plan.agv_ids) != ids:
+        if tuple(plan.agv_ids[:len(ids)]) != ids:
             return  # not a plan for the whole fleet (e.g. one built while some were missing)
-        with self.tracker.lock:
-            self.coordinator.adopt(np.asarray(plan.trajectories))
+        with self.tracker.lock:  # (rows past the fleet's: obstacles of a duplicate id)
+            self.coordinator.adopt(np.asarray(plan.trajectories)[:len(ids)])
 
     # -- arrivals -------------------------------------------------------------------------
 

@@ -30,6 +30,16 @@ from .messages import (
 )
 from .vehicle import Vehicle
 
+#: a state stamped more than this plus one period ahead of the host's clock is refused (s;
+#: the period: a simulated clock may advance once per cycle, after the states for it)
+FUTURE_TOLERANCE_S = 0.5
+#: a state stamped more than this behind the host's clock is refused (s)
+PAST_LIMIT_S = 30.0
+#: an AGV whose reports jump impossibly this many times within DUPLICATE_WINDOW_S (s) has a
+#: duplicate id; it counts as one until no report has jumped for DUPLICATE_WINDOW_S
+DUPLICATE_JUMPS = 3
+DUPLICATE_WINDOW_S = 10.0
+
 
 @dataclass
 class SnapshotResult:
@@ -169,12 +179,18 @@ class FleetTracker:
 
     # -- states ---------------------------------------------------------------------------
 
-    def update_state(self, r: StateReport, topic_agv: str | None = None
-                     ) -> InputProblem | None:
+    def update_state(self, r: StateReport, topic_agv: str | None = None,
+                     now_s: float | None = None) -> InputProblem | None:
         """Take a state report; returns the problem when it is unusable (the AGV then counts
-        as bad, a fixed obstacle at its last good cell, until a good report arrives)."""
+        as bad, a fixed obstacle at its last good cell, until a good report arrives).
+        ``now_s``: the host's clock when the report arrived; a stamp more than
+        FUTURE_TOLERANCE_S + one period ahead of it or PAST_LIMIT_S behind it is refused as
+        such."""
         problem = check_state_report(r, topic_agv)
         key = topic_agv or r.agv_id
+        if problem is None and now_s is not None and math.isfinite(now_s):
+            problem = self._check_stamp(r, key, now_s,
+                                        FUTURE_TOLERANCE_S + self.config.period_s)
         with self._cv:
             tr = self.tracks.get(key)
             if tr is None:
@@ -196,6 +212,56 @@ class FleetTracker:
             self._cv.notify_all()
             return problem
 
+    @staticmethod
+    def _check_stamp(r: StateReport, agv: str, now_s: float, tolerance_s: float
+                     ) -> InputProblem | None:
+        ahead = r.stamp_s - now_s
+        if ahead > tolerance_s:
+            return InputProblem(
+                "future_stamp", agv, f"header.stamp {r.stamp_s:.3f} s is {ahead:.2f} s in the "
+                f"future of the planner's clock ({now_s:.3f} s; tolerance "
+                f"{tolerance_s:g} s); synchronise the AGV's clock with the planner's "
+                "(NTP/PTP, or both on /clock with use_sim_time)")
+        if -ahead > PAST_LIMIT_S:
+            return InputProblem(
+                "past_stamp", agv, f"header.stamp {r.stamp_s:.3f} s is {-ahead:.1f} s in the "
+                f"past of the planner's clock ({now_s:.3f} s; limit {PAST_LIMIT_S} s): a "
+                "delayed or replayed state, or an unsynchronised clock; synchronise the "
+                "AGV's clock with the planner's")
+        return None
+
+    def _duplicate(self, tr: Vehicle, r: StateReport, c: int) -> InputProblem | None:
+        """Reports that cannot all come from one vehicle: a pose farther from the last one
+        than the AGV can drive in the time between, again and again (two publishers of one
+        id, two vehicles with the same id). Then every report is refused until none has
+        jumped for DUPLICATE_WINDOW_S; the cells they came from are obstacles
+        (:attr:`Vehicle.ghost_cells`)."""
+        last, tr.pose_xy = tr.pose_xy, (r.x, r.y, r.stamp_s)  # the previous report's
+        if tr.cell is None or last is None:
+            return None
+        dt = max(r.stamp_s - last[2], 0.0)
+        reach = 1.5 * self.config.speed_mps * dt + self.config.cell_length_m + 0.5
+        jump = math.hypot(r.x - last[0], r.y - last[1])
+        if jump > reach:
+            tr.jumps = [t for t in tr.jumps if t > r.stamp_s - DUPLICATE_WINDOW_S]
+            tr.jumps.append(r.stamp_s)
+            tr.jump_cells.add(int(c))
+            if len(tr.jumps) >= DUPLICATE_JUMPS:
+                tr.duplicate_until = r.stamp_s + DUPLICATE_WINDOW_S
+        if r.stamp_s < tr.duplicate_until:
+            tr.ghost_cells = frozenset(tr.jump_cells | {int(c)}) - {tr.cell}
+            return InputProblem(
+                "duplicate_id", tr.agv_id,
+                f"duplicate id: reports under {tr.agv_id!r} jump between ({last[0]:.2f}, "
+                f"{last[1]:.2f}) and ({r.x:.2f}, {r.y:.2f}) m, {len(tr.jumps)} times in "
+                f"{DUPLICATE_WINDOW_S} s, farther than it can drive: two publishers or two "
+                "vehicles use this id; give each vehicle its own id. Until no report has "
+                f"jumped for {DUPLICATE_WINDOW_S} s it is an obstacle at cells "
+                f"{sorted(tr.ghost_cells | {tr.cell})}")
+        if tr.ghost_cells:
+            tr.ghost_cells, tr.jump_cells, tr.jumps = frozenset(), set(), []
+        return None
+
     def _apply_pose(self, tr: Vehicle, r: StateReport) -> InputProblem | None:
         c, d = self.cells.nearest_cell(r.x, r.y)
         if d > self.off_plant_tolerance_m:  # reported even when out of order
@@ -208,6 +274,9 @@ class FleetTracker:
             )
         if r.stamp_s < tr.stamp_s - EPS_T:
             return None  # out of order (best-effort, several writers): keep the newer one
+        dup = self._duplicate(tr, r, c)
+        if dup is not None:
+            return dup
         if tr.path is not None:
             idx = self._locate(tr, np.array([r.x, r.y]))
             if idx is not None:

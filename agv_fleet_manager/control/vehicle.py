@@ -37,6 +37,12 @@ class Vehicle:
     task_problem: str = ""
     command: CommandSpec | None = None  # the last command sent to it
     working: bool = False  # its newest report says STATUS_WORKING (a pick or drop going on)
+    pose_xy: tuple[float, float, float] | None = None  # the last in-order report: x, y, stamp
+    # -- duplicate id (reports that jump impossibly; see FleetTracker._duplicate)
+    jumps: list = field(default_factory=list)  # stamps of impossible jumps in the window
+    jump_cells: set = field(default_factory=set)  # cells the jumping reports came from
+    duplicate_until: float = -math.inf  # stamp until which its reports are refused
+    ghost_cells: frozenset = frozenset()  # obstacle cells besides its own, while duplicate
     # -- coordination (detours, standoffs, maneuvers; see .coordination)
     still_steps: int = 0  # steps in a row it had a task and did not move
     aside: bool = False  # moved off its goal to let another pass; on its way back

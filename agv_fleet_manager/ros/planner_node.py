@@ -168,7 +168,8 @@ class PlannerNode(Node):
         except (TypeError, ValueError) as exc:
             self.problems.add(InputProblem("malformed", topic_agv, f"cannot read: {exc}"))
             return
-        p = self.manager.report_state(report, topic_agv)
+        now = self._now_s()  # 0: on sim time before the first /clock: no judge of stamps
+        p = self.manager.report_state(report, topic_agv, now_s=now if now > 0 else None)
         if p is not None:
             self.problems.add(p)
 
