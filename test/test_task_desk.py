@@ -149,9 +149,9 @@ def test_transport_orders_are_all_assigned_and_done_at_their_stations_in_order()
 def test_a_detour_past_the_last_station_does_not_finish_a_multi_station_task():
     """A direct task with three stations, with detours on: done only after all three, in
     order, in the trace (the fleet manager alone counted a task route as arrived wherever it
-    passed its last station). One AGV: the others would only park in its way (a parked AGV
-    beside, not on, another's path is not asked to move: a known gap of the rules)."""
-    run = Run(n_agvs=1)
+    passed its last station); the other AGVs park where they started, some beside its way,
+    and are asked to move when they stand in it."""
+    run = Run(n_agvs=4)
     agv = run.fm.vehicles[0].agv_id
     names = sorted(s for s in run.plant.stations if s.startswith("s"))
     tasks = [TaskSpec(f"d{k}", agv, (names[k], names[k + 5], names[k]), loop=False)

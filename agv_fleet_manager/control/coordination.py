@@ -18,6 +18,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ..core.cells import CellGraph
+from ..core.clearance import plane_conflicts
 from ..core.types import AgvSnapshot, FleetSnapshot, PlanningConfig
 from .detours import DetourPolicy, DetourSearch, refuge_path, standoffs, waits_for
 from .maneuver_rule import ManeuverRule
@@ -44,6 +45,8 @@ class Coordinator(ManeuverRule):
         self.lookahead = max(config.horizon_steps,
                              int(round(config.follower_lookahead_m / config.cell_length_m))) + 1
         self._balls = cells.balls(config.min_separation_cells - 1)
+        pc = plane_conflicts(cells, config.safety_distance_m)
+        self._near = (pc.near_ptr, pc.near_idx)  # cells closer than the safety distance
         self._offered: list = []
         self._fixed: frozenset[int] = frozenset()
         self._step = 0  # steps since the first snapshot (the rules do not depend on the
@@ -213,7 +216,7 @@ class Coordinator(ManeuverRule):
         if not waiting.any():
             return
         paths = [a.path_ahead(look) for a in agvs]
-        blocker = waits_for(cur, paths, waiting)
+        blocker = waits_for(cur, paths, waiting, self._near)
         prio = np.array([self._maneuver_priority() if a.maneuver is not None else
                          pol.priority(a.age_steps if pol.priority_by == "age" else a.still_steps,
                                       self._rank(i)) for i, a in enumerate(agvs)])
@@ -263,6 +266,8 @@ class Coordinator(ManeuverRule):
         route = np.asarray(aw.path[aw.index:], dtype=np.int64)
         avoid = occ.copy()
         avoid[np.concatenate([bidx[bptr[c]:bptr[c + 1]] for c in route])] = True
+        nptr, nidx = self._near  # and off it in the plane: not beside it either
+        avoid[np.concatenate([nidx[nptr[c]:nptr[c + 1]] for c in route])] = True
         impassable = occ.copy()
         impassable[ay.cell] = False
         impassable[cur[holding]] = False  # parked AGVs can be pushed on

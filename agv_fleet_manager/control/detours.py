@@ -294,18 +294,32 @@ class DetourSearch:
                 if (int(n), int(c)) in self.cells.directed_moves]
 
 
-def waits_for(cells_now: np.ndarray, paths: list, waiting: np.ndarray) -> np.ndarray:
-    """The wait-for graph as an array: ``blocker[i]`` is the first other AGV whose cell lies on
-    AGV i's path ahead, for the waiting AGVs (``waiting[i]``), else −1.
+def waits_for(cells_now: np.ndarray, paths: list, waiting: np.ndarray,
+              near: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """The wait-for graph as an array: ``blocker[i]`` is the first other AGV in the way of
+    AGV i's path ahead, for the waiting AGVs (``waiting[i]``), else −1. In the way: its cell
+    lies on the path or, with ``near`` (CSR per cell: the cells whose centres are closer than
+    the safety distance, :class:`~agv_fleet_manager.core.clearance.PlaneConflicts`), closer
+    to a cell of the path than the safety distance (an AGV parked beside an aisle blocks it
+    as much as one in it).
 
     ``cells_now[i]`` is AGV i's cell, ``paths[i]`` its cells ahead (``paths[i][0]`` its cell).
-    One dict lookup per path cell; no comparison of all pairs.
+    One dict lookup per path cell (and near cell); no comparison of all pairs.
     """
     at = {int(c): i for i, c in enumerate(cells_now)}
     out = np.full(len(cells_now), -1, dtype=np.int64)
     for i in np.flatnonzero(waiting):
+        mine = int(cells_now[i])
         for c in paths[i][1:]:
-            j = at.get(int(c))
+            c = int(c)
+            j = at.get(c)
+            if j is None and near is not None:  # nearest along the path first: on it
+                ptr, idx = near
+                for n in idx[ptr[c]:ptr[c + 1]]:
+                    k = at.get(int(n))
+                    if k is not None and k != i and int(n) != mine:
+                        j = k
+                        break
             if j is not None and j != i:
                 out[i] = j
                 break
