@@ -38,12 +38,18 @@ from agv_fleet_manager.vda5050 import (
     validate,
 )
 from agv_fleet_manager.vda5050.endpoint import parse_broker_url
+from agv_fleet_manager.vda5050.factsheet import parse_factsheet, plant_conflicts
 from agv_fleet_manager.vda5050.protocol import (
     Headers,
     decode,
     encode,
     format_timestamp,
     parse_timestamp,
+)
+from agv_fleet_manager.vda5050.station_actions import (
+    StationQueue,
+    TaskStatusSpec,
+    station_actions,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -869,6 +875,182 @@ def test_parse_connection_names_a_broken_connection_the_same_in_both_versions():
         "CONNECTIONBROKEN"
     with pytest.raises(ValueError, match="does not exist in VDA 5050 2.1"):
         vehicle("2.1").connection_message("HIBERNATING")
+
+
+# --- station actions (pick, drop), factsheet -----------------------------------------------
+
+STATION_NODES = {"A": "n0", "B": "n2", "C": "n4"}
+
+
+def task(task_id="t1", stations=("A", "C"), **kw) -> TaskStatusSpec:
+    return TaskStatusSpec(task_id, "active", "agv01", tuple(stations), **kw)
+
+
+def queue_of(*actions) -> StationQueue:
+    q = StationQueue("agv01", [])
+    q.set_task(actions[0].task_id if actions else "", actions)
+    return q
+
+
+def test_only_station_to_station_tasks_get_a_pick_and_a_drop():
+    pick, drop = station_actions(task(stations=("A", "B", "C")), STATION_NODES)
+    assert (pick.kind, pick.node_id, pick.action_id) == ("pick", "n0", "t1-pick")
+    assert (drop.kind, drop.node_id, drop.action_id) == ("drop", "n4", "t1-drop")
+    assert pick.parameters == (("stationName", "A"),)  # stationType, loadType: configured
+    (p, _) = station_actions(task(), STATION_NODES, station_type="rack", load_type="EPAL")
+    assert p.parameters == (("stationName", "A"), ("stationType", "rack"), ("loadType", "EPAL"))
+    for other in (task(stations=("A",)), task(loop=True), task(route="circumference"),
+                  task(stations=())):
+        assert station_actions(other, STATION_NODES) == ()
+    with pytest.raises(ValueError, match="station 'Z' is not a station of the plant"):
+        station_actions(task(stations=("A", "Z")), STATION_NODES)
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_the_pick_goes_on_the_end_of_the_leg_with_one_id_in_every_update(version):
+    """The leg to A (n4) over three cycles: the pick on n4 in the horizon, then released,
+    with the same actionId each time (and on no other node); official schemas both."""
+    pick, _ = station_actions(task(stations=("C", "A")), STATION_NODES, "floor", "EPAL")
+    q, b, veh = queue_of(pick), builder(version), vehicle(version, pick_s=1.0)
+    route, k, added = q.attach(line(5))
+    assert (k, added) == (4, False)
+    msgs = [b.start(route, 1)]
+    q.sent(b.order_id, 2 * k)
+    for d, release in ((1, 2), (3, 1)):  # each cycle from the decision point d
+        tail, k, added = q.attach(Route(line(5).nodes[d:]), b.sent_action_ids(d),
+                                  q.recorded_index(b.order_id, d))
+        assert (d + k, added) == (4, False)
+        msgs.append(b.reroute(tail, release))
+    for m in msgs:
+        assert not schema_errors(m, "order", version)
+        assert veh.receive("order", m).accepted
+        run(veh, 2.0)
+        acts = {n["nodeId"]: [a["actionId"] for a in n["actions"]] for n in m["nodes"]}
+        assert acts["n4"] == ["t1-pick"] and all(not v for n, v in acts.items() if n != "n4")
+    a = m["nodes"][-1]["actions"][0]
+    assert (a["actionType"], a["blockingType"]) == ("pick", "HARD")
+    assert a["actionParameters"] == [{"key": "stationName", "value": "C"},
+                                     {"key": "stationType", "value": "floor"},
+                                     {"key": "loadType", "value": "EPAL"}]
+    run(veh, 3.5)  # 2 s more to n4, then the pick (1 s)
+    s = veh.state_message()
+    assert [(x["actionId"], x["actionStatus"]) for x in s["actionStates"]] == [
+        ("t1-pick", "FINISHED")] and s["loads"] == [{"loadType": "EPAL"}]
+    # not the next pending action's node at the end: nothing goes on
+    assert q.attach(line(3)) == (line(3), None, False)
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_a_pick_at_the_decision_point_goes_on_a_node_added_there(version):
+    """The vehicle stands at n2, the end of its base, when the task comes: the update resends
+    n2 unchanged and adds n2 again (sequenceId + 2) with the pick (§6.1.2, Figure 7)."""
+    pick, _ = station_actions(task(stations=("B", "C")), STATION_NODES)
+    q, b, veh = queue_of(pick), builder(version), vehicle(version, pick_s=1.0)
+    m0 = b.start(line(3), 2)
+    veh.receive("order", m0)
+    run(veh, 4.5)
+    assert veh.idle and veh.last_node_id == "n2"
+    tail, k, added = q.attach(Route(line(3).nodes[2:]), b.sent_action_ids(2),
+                              q.recorded_index(b.order_id, 2))
+    assert (k, added) == (1, True)
+    m1 = b.reroute(tail, 1)
+    assert [(n["nodeId"], n["sequenceId"], n["released"], [a["actionId"] for a in n["actions"]])
+            for n in m1["nodes"]] == [("n2", 4, True, []), ("n2", 6, True, ["t1-pick"])]
+    assert m1["nodes"][0] == m0["nodes"][2] and not schema_errors(m1, "order", version)
+    assert veh.receive("order", m1).accepted
+    q.sent(b.order_id, 2 * (2 + k))
+    run(veh, 0.1)
+    s = veh.state_message()
+    assert (s["lastNodeSequenceId"], s["actionStates"][0]["actionStatus"]) == (6, "INITIALIZING")
+    # the next cycle (still a hold there): n2 already carries it, nothing is added
+    assert q.attach(Route(line(3).nodes[2:]), b.sent_action_ids(3),
+                    q.recorded_index(b.order_id, 3))[1:] == (0, False)
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_pick_and_drop_run_initializing_running_finished_and_load_and_unload(version):
+    veh = vehicle(version, speed_mps=1.0, pick_s=2.0, drop_s=1.0)
+    pick = {"actionId": "t-pick", "actionType": "pick", "blockingType": "HARD",
+            "actionParameters": [{"key": "loadId", "value": "L7"},
+                                 {"key": "loadType", "value": "EPAL"}]}
+    drop = {"actionId": "t-drop", "actionType": "drop", "blockingType": "HARD"}
+    veh.receive("order", order(version, "o1", 0, NODES[:3], 3,
+                               actions={"a": [pick], "c": [drop]}))
+
+    def status(k):
+        return {a["actionId"]: a["actionStatus"]
+                for a in veh.state_message()["actionStates"]}[k]
+
+    seen = []
+    for _ in range(80):  # 0.1 s steps: 2 s pick, 4 m at 1 m/s, 1 s drop
+        run(veh, 0.1, dt=0.1)
+        seen.append((status("t-pick"), status("t-drop"), round(veh.x, 6),
+                     veh.state_message()["loads"]))
+    assert seen[0][:3] == ("INITIALIZING", "WAITING", 0.0) and seen[5][0] == "RUNNING"
+    assert seen[18][:3] == ("RUNNING", "WAITING", 0.0)  # HARD: no driving meanwhile
+    assert seen[20][0] == "FINISHED" and seen[20][3] == [{"loadId": "L7", "loadType": "EPAL"}]
+    at_c = [i for i, x in enumerate(seen) if x[2] == 4.0][0]
+    assert 58 <= at_c <= 60 and seen[at_c + 1][1] == "INITIALIZING"
+    assert seen[at_c + 5][1] == "RUNNING" and seen[at_c + 5][3] != []
+    assert seen[-1][1] == "FINISHED" and seen[-1][3] == [] and veh.idle
+    results = {a["actionId"]: a.get(protocol_version(version).action_result_field)
+               for a in veh.state_message()["actionStates"]}
+    assert results == {"t-pick": "picked loadId L7 loadType EPAL",
+                       "t-drop": "dropped loadId L7 loadType EPAL"}
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_a_pick_with_a_load_aboard_or_a_drop_without_one_fails_with_an_error(version):
+    veh = vehicle(version, pick_s=1.0)
+    veh.load = {"loadType": "KLT"}
+    pick = {"actionId": "t-pick", "actionType": "pick", "blockingType": "HARD"}
+    veh.receive("order", order(version, "o1", 0, NODES[:2], 2, actions={"a": [pick]}))
+    run(veh, 0.1)
+    s = veh.state_message()
+    a = s["actionStates"][0]
+    assert a["actionStatus"] == "FAILED" and "already carries a load (loadType KLT)" in a[
+        protocol_version(version).action_result_field]
+    kind = "PICK_FAILED" if version == "3.0" else "pickFailed"
+    assert [(e["errorType"], e["errorLevel"]) for e in s["errors"]] == [(kind, "WARNING")]
+    run(veh, 2.5)
+    assert veh.x == 2.0 and not schema_errors(veh.state_message(), "state", version)
+    veh.load = None
+    drop = {"actionId": "t-drop", "actionType": "drop", "blockingType": "HARD"}
+    veh.receive("order", order(version, "o2", 0, [("b", 2.0, 0.0)], 1, actions={"b": [drop]}))
+    run(veh, 0.1)
+    s = veh.state_message()
+    assert s["actionStates"][0]["actionStatus"] == "FAILED"
+    assert [e["errorType"] for e in s["errors"]] == [
+        "DROP_FAILED" if version == "3.0" else "dropFailed"]  # the pick's went with o2
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_factsheet_request_and_answer(version):
+    veh = vehicle(version, speed_mps=0.8, pick_s=3.0, drop_s=4.0, length_m=1.2, width_m=0.7,
+                  series="S1")
+    request = {**builder(version).headers.next("instantActions"), "actions": [
+        {"actionId": "f1", "actionType": "factsheetRequest", "blockingType": "NONE"}]}
+    assert not veh.factsheet_due and veh.receive("instantActions", request).accepted
+    states = veh.state_message()["instantActionStates" if version == "3.0" else "actionStates"]
+    assert [(a["actionId"], a["actionStatus"]) for a in states] == [("f1", "FINISHED")]
+    assert veh.factsheet_due
+    m = veh.factsheet_message()
+    assert not veh.factsheet_due and schema_errors(m, "factsheet", version) == []
+    assert (m["manufacturer"], m["serialNumber"], m["version"]) == (
+        MFR, SN, protocol_version(version).version)
+    f = parse_factsheet(m, version)
+    assert (f.series_name, f.speed_max_mps, f.length_m, f.width_m, f.pick_s, f.drop_s) == (
+        "S1", 0.8, 1.2, 0.7, 3.0, 4.0)
+    assert {"pick", "drop", "factsheetRequest", "cancelOrder"} <= set(f.action_types)
+    assert f.summary().startswith("series 'S1' (CARRIER), max speed 0.80 m/s, 1.20 x 0.70 m")
+    assert plant_conflicts(f, 0.5, 1.2, 0.7) == []
+    slow, big = plant_conflicts(f, 1.0, 1.0, 0.6)
+    assert "maximum speed 0.80 m/s is below the plant's speed_mps 1.00" in slow
+    assert "1.20 x 0.70 m is larger than the plant's 1.00 x 0.60 m" in big
+    bad = copy.deepcopy(m)
+    del bad["physicalParameters"]["width"]
+    with pytest.raises(Vda5050ValidationError, match="physicalParameters.width"):
+        parse_factsheet(bad, version)
 
 
 # --- every message the layer builds, against the official schemas -----------------------

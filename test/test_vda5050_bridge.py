@@ -32,13 +32,20 @@ from agv_fleet_manager.control.messages import (
     STATUS_HOLDING,
     STATUS_IDLE,
     STATUS_MOVING,
+    STATUS_WORKING,
     CommandSpec,
     StateReport,
     TaskSpec,
     WaypointSpec,
 )
 from agv_fleet_manager.control.tracking import FleetTracker
-from agv_fleet_manager.core import CellGraph, PlanningConfig, RouteDatabase, load_plant
+from agv_fleet_manager.core import (
+    CellGraph,
+    PlanningConfig,
+    RouteDatabase,
+    load_plant,
+    plant_from_dict,
+)
 from agv_fleet_manager.ros import env as ros_env
 from agv_fleet_manager.ros import processes
 from agv_fleet_manager.vda5050 import (
@@ -48,7 +55,7 @@ from agv_fleet_manager.vda5050 import (
     topic,
     validate,
 )
-from agv_fleet_manager.vda5050.bridge import BridgeSettings, FleetBridge
+from agv_fleet_manager.vda5050.bridge import BridgeSettings, FleetBridge, TaskStatusSpec
 from agv_fleet_manager.vda5050.broker import BrokerError, MosquittoBroker, find_program
 from agv_fleet_manager.vda5050.cell_nodes import CellNodes
 from agv_fleet_manager.vda5050.mqtt import MqttClient
@@ -56,6 +63,7 @@ from agv_fleet_manager.vda5050.protocol import encode
 
 from .conftest import PAPER, ROOT
 from .event_lines import EventLines
+from .test_vda5050 import schema_errors
 
 PLANT = load_plant(PAPER)
 CELLS = CellGraph(PLANT, 0.5)
@@ -74,24 +82,28 @@ def lane(k: int, u: str = "n0_0", v: str = "n1_0") -> str:
 
 
 class Rig:
-    """A bridge and one vehicle; the test carries every message and records it."""
+    """A bridge and one vehicle; the test carries every message and records it. The first
+    tick (the bridge's factsheetRequest, and the vehicle's factsheet) is done here."""
 
     def __init__(self, version: str, start: str = "n0_0", x: float | None = None,
-                 **settings) -> None:
-        self.version = version
+                 nodes: CellNodes = NODES, vehicle: dict | None = None, **settings) -> None:
+        self.version, self.nodes = version, nodes
+        plant = nodes.cells.plant
         self.bridge = FleetBridge(BridgeSettings(protocol_version(version), MFR, (AGV,),
-                                                 {AGV: SN}, 0.5, **settings), NODES)
-        c = NODES.cell(start)
-        sx, sy = NODES.xy(c)
+                                                 {AGV: SN}, 0.5, **settings), nodes)
+        c = nodes.cell(start)
+        sx, sy = nodes.xy(c)
         self.t = 1.7e9  # s since the epoch: the vehicle's header clock is the rig's
         self.v = MockVehicle(version, MFR, SN, x_m=sx if x is None else x, y_m=sy,
-                             map_id=PLANT.name, speed_mps=0.5, last_node_id=start,
-                             clock=lambda: datetime.fromtimestamp(self.t, timezone.utc))
+                             map_id=plant.name, last_node_id=start,
+                             clock=lambda: datetime.fromtimestamp(self.t, timezone.utc),
+                             **{"speed_mps": 0.5, **(vehicle or {})})
         self.plan = 0
         self.sent: list[tuple[str, dict]] = []
         self.outcomes = []
         self.feed("connection", self.v.connection_message())
         self.report()
+        self.first_tick = self.tick()
 
     def feed(self, sub: str, message) -> bool:
         payload = message if isinstance(message, bytes) else encode(message)
@@ -104,7 +116,8 @@ class Rig:
                 hold: bool = False) -> list[tuple[str, dict]]:
         """A route command stamped now: be at names[k]'s cell at now + k·dt."""
         self.plan += 1
-        wps = tuple(WaypointSpec(self.t + k * dt, *NODES.xy(NODES.cell(n)), NODES.cell(n))
+        nodes = self.nodes
+        wps = tuple(WaypointSpec(self.t + k * dt, *nodes.xy(nodes.cell(n)), nodes.cell(n))
                     for k, n in enumerate(names))
         cmd = CommandSpec(AGV, self.plan, self.t, wps, 5.0, hold)
         return self._out(self.bridge.on_command(AGV, cmd, self.t), deliver)
@@ -122,6 +135,8 @@ class Rig:
                 self.outcomes.append(self.v.receive(sub, payload))
                 assert self.outcomes[-1].accepted, self.outcomes[-1]
         if deliver:
+            if self.v.factsheet_due:
+                assert self.feed("factsheet", self.v.factsheet_message())
             self.report()
         return msgs
 
@@ -287,7 +302,8 @@ def test_base_is_what_the_period_reaches_horizon_the_rest_stitched_every_cycle(v
     assert r.v.last_node_id == lane(8) and not r.v.driving
     assert r.v.error_types() == () and all(o.accepted for o in r.outcomes)
     if version == "2.1":
-        assert all(e["startNodeId"] and e["endNodeId"] for _, m in r.sent for e in m["edges"])
+        assert all(e["startNodeId"] and e["endNodeId"] for sub, m in r.sent if sub == "order"
+                   for e in m["edges"])
 
 
 @unit
@@ -458,7 +474,204 @@ def test_vehicles_are_found_by_serial_number_when_none_are_configured():
     assert not br.on_mqtt(topic("2.1", "OTHER", "agv99", "state"),
                           encode(stray.state_message()), 1.0)
     assert any("ignoring vehicle OTHER/agv99" in t for _, t in br.take_events())
-    assert br.subscriptions() == ["uagv/v2/+/+/state", "uagv/v2/+/+/connection"]
+    assert br.subscriptions() == ["uagv/v2/+/+/state", "uagv/v2/+/+/connection",
+                                  "uagv/v2/+/+/factsheet"]
+
+
+# --- pure: pick and drop at stations, factsheet --------------------------------------------
+
+#: a - b - c - d - a, 2 m lanes (4 cells), stations A, B, C at a, b, c
+TINY = plant_from_dict({
+    "name": "tiny", "params": {"speed_mps": 0.5, "agv_length_m": 1.0, "agv_width_m": 0.6},
+    "nodes": [{"id": "a", "x": 0, "y": 0}, {"id": "b", "x": 2, "y": 0},
+              {"id": "c", "x": 2, "y": 2}, {"id": "d", "x": 0, "y": 2}],
+    "lanes": [{"from": "a", "to": "b"}, {"from": "b", "to": "c"}, {"from": "c", "to": "d"},
+              {"from": "d", "to": "a"}],
+    "stations": [{"id": "A", "node": "a"}, {"id": "B", "node": "b"}, {"id": "C", "node": "c"}]})
+TINY_NODES = CellNodes(CellGraph(TINY, 0.5), TINY.name)
+AB = ["a", "a~b@1", "a~b@2", "a~b@3", "b"]
+BC = ["b", "b~c@1", "b~c@2", "b~c@3", "c"]
+
+
+def tiny(version: str, start: str = "a", **vehicle) -> Rig:
+    vehicle.setdefault("pick_s", 1.0)
+    vehicle.setdefault("drop_s", 1.0)
+    return Rig(version, start=start, nodes=TINY_NODES, vehicle=vehicle)
+
+
+def active(r: Rig, task_id: str = "t1", stations=("A", "B"), state: str = "active", **kw):
+    r.bridge.on_task_status(TaskStatusSpec(task_id, state, AGV, tuple(stations), **kw))
+
+
+def actions_on(m: dict) -> list[tuple[str, int, list[str]]]:
+    return [(n["nodeId"], n["sequenceId"], [a["actionId"] for a in n["actions"]])
+            for n in m["nodes"] if n["actions"]]
+
+
+def vehicle_action(r: Rig, action_id: str) -> str | None:
+    return {a["actionId"]: a["actionStatus"]
+            for a in r.v.state_message()["actionStates"]}.get(action_id)
+
+
+@unit
+@pytest.mark.parametrize("version", VERSIONS)
+def test_a_transport_task_is_picked_at_its_first_station_and_dropped_at_its_last(version):
+    r = tiny(version, drop_s=1.5)
+    active(r)  # it stands at A: the planner must wait for the pick from now on
+    assert r.state().status == STATUS_WORKING and r.state().task_id == "t1"
+    (sub, m), = r.command(["a"] * 3, hold=True)  # no order yet: a one-node order at A
+    assert actions_on(m) == [("a", 0, ["t1-pick"])]
+    a = m["nodes"][0]["actions"][0]
+    assert (a["actionType"], a["blockingType"]) == ("pick", "HARD")
+    assert a["actionParameters"] == [{"key": "stationName", "value": "A"},
+                                     {"key": "stationType", "value": "floor"},
+                                     {"key": "loadType", "value": "EPAL"}]
+    seen = []
+    for _ in range(12):
+        r.run(0.1)
+        seen.append((vehicle_action(r, "t1-pick"), r.state().status))
+    assert seen[0] == ("INITIALIZING", STATUS_WORKING) and seen[5] == ("RUNNING", STATUS_WORKING)
+    assert seen[-1][0] == "FINISHED" and seen[-1][1] != STATUS_WORKING
+    q = r.bridge.stations[AGV]
+    assert [x.action_id for x in q.pending] == ["t1-drop"]
+    assert r.v.state_message()["loads"] == [{"loadType": "EPAL"}]
+    # the next leg, A to B in two cycles: the drop on b, horizon then base, one id
+    (_, m1), = r.command(AB)
+    r.run(3.2)
+    (_, m2), = r.command(AB[3:])
+    assert actions_on(m1) == [("a", 0, ["t1-pick"]), ("b", 8, ["t1-drop"])]
+    assert actions_on(m2) == [("b", 8, ["t1-drop"])] and m2["nodes"][-1]["released"]
+    assert m1["nodes"][0] == m["nodes"][0]  # the decision point resent as it was sent
+    r.run(1.2)
+    assert r.v.last_node_id == "b" and r.state().status == STATUS_WORKING
+    assert r.state().speed_mps == 0.0
+    r.run(1.7)
+    assert vehicle_action(r, "t1-drop") == "FINISHED" and q.pending == []
+    assert r.state().status == STATUS_IDLE and r.v.state_message()["loads"] == []
+    for sub, msg in r.sent:
+        assert schema_errors(msg, sub, version) == [], (sub, msg)
+    assert r.v.error_types() == () and all(o.accepted for o in r.outcomes)
+    events = [t for _, t in r.bridge.take_events()]
+    assert any("pick at station A (node a, task t1) FINISHED" in t for t in events)
+    assert any("drop at station B (node b, task t1) FINISHED" in t for t in events)
+
+
+@unit
+@pytest.mark.parametrize("version", VERSIONS)
+def test_a_pick_where_the_vehicle_already_ended_its_order_goes_on_an_added_node(version):
+    r = tiny(version)
+    r.command(AB, dt=0.6)  # all of it in the base
+    r.run(4.5)
+    assert r.v.idle and r.v.last_node_id == "b"
+    active(r, stations=("B", "C"))
+    assert r.state().status == STATUS_WORKING  # at B: the planner waits from now on
+    (sub, m), = r.command(["b"] * 3, hold=True)  # a hold: an update that adds b for the pick
+    assert [(n["nodeId"], n["sequenceId"], n["released"]) for n in m["nodes"]] == [
+        ("b", 8, True), ("b", 10, True)]
+    assert actions_on(m) == [("b", 10, ["t1-pick"])] and m["orderUpdateId"] == 1
+    assert schema_errors(m, "order", version) == []
+    r.run(0.5)
+    assert (r.v.last_node_sequence_id, vehicle_action(r, "t1-pick")) == (10, "RUNNING")
+    assert r.state().status == STATUS_WORKING
+    assert r.command(["b"] * 3, hold=True) == []  # b carries it now: nothing more to send
+    r.run(0.7)
+    assert r.state().status != STATUS_WORKING
+    (_, m2), = r.command(BC, dt=0.6)  # stitched at the added node, the drop at c
+    assert (m2["nodes"][0]["sequenceId"], actions_on(m2)) == (10, [
+        ("b", 10, ["t1-pick"]), ("c", 18, ["t1-drop"])])
+    r.run(5.5)
+    assert vehicle_action(r, "t1-drop") == "FINISHED" and r.bridge.stations[AGV].pending == []
+
+
+@unit
+def test_the_agv_is_working_once_the_bridge_puts_it_on_the_station_cell():
+    """Between reports the bridge moves a driving vehicle on; where that puts it on the cell
+    of the station at the end of its base, it reports STATUS_WORKING (speed 0) already."""
+    r = tiny("3.0")
+    active(r, stations=("B", "C"))
+    r.command(AB, dt=0.6)
+    r.run(3.2)  # at 1.6 m, on a~b@3's cell, b (2.0 m) released with the pick
+    assert r.state().status == STATUS_MOVING
+    (ahead,) = r.bridge.states(r.t, r.t + 0.4)  # 1.8 m: b's cell
+    assert (ahead.status, ahead.cell, ahead.speed_mps) == (STATUS_WORKING,
+                                                           TINY_NODES.cell("b"), 0.0)
+
+
+@unit
+@pytest.mark.parametrize("version", VERSIONS)
+def test_no_station_actions_for_other_tasks_nor_after_done_cancel_or_another_task(version):
+    r = tiny(version)
+    for other in ({"stations": ("A",)}, {"stations": ("A", "B"), "loop": True},
+                  {"stations": (), "route": "loop1"}):
+        active(r, task_id=f"x{len(other)}", **other)
+        assert r.bridge.stations[AGV].pending == [] and r.state().status != STATUS_WORKING
+    active(r, "t1", ("B", "C"))
+    (_, m), = r.command(AB)
+    assert actions_on(m) == [("b", 8, ["t1-pick"])]  # in the horizon
+    active(r, "t1", ("B", "C"), state="cancelled", reason="operator")
+    assert r.bridge.stations[AGV].pending == []
+    r.run(3.2)
+    (_, m2), = r.command(AB[3:])
+    assert actions_on(m2) == [] and vehicle_action(r, "t1-pick") is None  # dropped (§6.6.9.1)
+    r.run(1.5)
+    assert r.state().status == STATUS_IDLE
+    active(r, "t2", ("C", "A"))
+    active(r, "t3", ("B", "C"))  # another task becomes active on this AGV: t2's actions go
+    q = r.bridge.stations[AGV]
+    assert (q.task_id, [x.action_id for x in q.pending]) == ("t3", ["t3-pick", "t3-drop"])
+    for state in ("done", "failed", "accepted"):
+        active(r, "t3", ("B", "C"))
+        active(r, "t3", ("B", "C"), state=state)
+        assert (q.task_id, q.pending) == ("", []), state
+    active(r, "t4", ("B", "C"))
+    r.bridge.on_task_status(TaskStatusSpec("t4", "active", "agv02", ("B", "C")))
+    assert q.pending == []  # active on another AGV now
+    active(r, "t5", ("A", "Z"))
+    assert any("station 'Z' is not a station" in t for _, t in r.bridge.take_events())
+
+
+@unit
+@pytest.mark.parametrize("version", VERSIONS)
+def test_a_failed_pick_is_reported_and_ends_the_tasks_station_actions(version):
+    r = tiny(version)
+    r.v.load = {"loadType": "KLT"}  # already loaded: the pick fails
+    active(r)
+    r.command(["a"] * 3, hold=True)
+    r.run(0.2)
+    q = r.bridge.stations[AGV]
+    assert vehicle_action(r, "t1-pick") == "FAILED" and q.pending == []
+    assert "pick at station A (node a, task t1) FAILED: it already carries a load" in q.failure
+    s = r.state()
+    assert s.status == STATUS_IDLE and s.obstacle == ""  # back to normal: the planner goes on
+    events = [(lvl, t) for lvl, t in r.bridge.take_events() if "FAILED" in t]
+    assert events and events[0][0] == "warning" and "drop at station B" in events[0][1]
+    (_, m), = r.command(AB)
+    assert actions_on(m) == [("a", 0, ["t1-pick"])]  # no drop on b
+
+
+@unit
+@pytest.mark.parametrize("version", VERSIONS)
+def test_the_factsheet_is_requested_kept_and_checked_against_the_plant(version):
+    r = tiny(version)
+    (sub, m), = r.first_tick
+    assert (sub, [a["actionType"] for a in m["actions"]]) == ("instantActions",
+                                                              ["factsheetRequest"])
+    link = r.bridge.links[AGV]
+    assert link.factsheet is not None and link.factsheet.speed_max_mps == 0.5
+    assert r.tick() == []  # confirmed by the state (FINISHED): not sent again
+    events = [(lvl, t) for lvl, t in r.bridge.take_events() if "factsheet" in t]
+    assert [lvl for lvl, _ in events] == ["info"] and "max speed 0.50 m/s" in events[0][1]
+    # a vehicle slower than the plant and larger than its AGVs: two warnings
+    big = Rig(version, start="a", nodes=TINY_NODES, footprints={AGV: (0.9, 0.6)},
+              vehicle={"speed_mps": 0.4, "length_m": 1.1})
+    warn = [t for lvl, t in big.bridge.take_events() if lvl == "warning"]
+    assert any("maximum speed 0.40 m/s is below the plant's speed_mps 0.50" in t for t in warn)
+    assert any("1.10 x 0.60 m is larger than the plant's 0.90 x 0.60 m" in t for t in warn)
+    # a factsheet that is not one is refused, the one kept stays
+    bad = r.v.factsheet_message()
+    del bad["typeSpecification"]
+    assert not r.feed("factsheet", bad) and link.factsheet is not None
+    assert Rig(version, request_factsheet=False).first_tick == []
 
 
 # --- real broker, real nodes --------------------------------------------------------------

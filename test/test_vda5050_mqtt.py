@@ -5,7 +5,9 @@ TLS broker with a throwaway CA, one restarts its own broker mid-run. Mock vehicl
 separate processes (``python -m agv_fleet_manager.vda5050.mock_vehicle``); the test is the
 master: it sends orders built by :class:`OrderBuilder` and reads every ``state`` and
 ``connection`` message through :func:`parse_state` / :func:`parse_connection` (which validate
-them against the official schemas). Every wait is bounded (a timeout on a condition).
+them against the official schemas), or it runs the master bridge's logic
+(:class:`FleetBridge`) through :class:`BridgeConnection` as the ROS node does, stepped by the
+test's thread (:class:`BridgeLoop`). Every wait is bounded (a timeout on a condition).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import re
 import signal
 import subprocess
 import sys
@@ -22,17 +25,27 @@ from pathlib import Path
 
 import pytest
 
+from agv_fleet_manager.control.messages import (
+    STATUS_IDLE,
+    STATUS_WORKING,
+    CommandSpec,
+    WaypointSpec,
+)
+from agv_fleet_manager.core import CellGraph, plant_from_dict
 from agv_fleet_manager.vda5050 import (
     OrderBuilder,
     Route,
     VehicleState,
     parse_connection,
     parse_state,
+    protocol_version,
     topic,
 )
-from agv_fleet_manager.vda5050.broker import MosquittoBroker
+from agv_fleet_manager.vda5050.bridge import BridgeSettings, FleetBridge, TaskStatusSpec
+from agv_fleet_manager.vda5050.broker import MosquittoBroker, make_test_certificates
+from agv_fleet_manager.vda5050.cell_nodes import CellNodes
 from agv_fleet_manager.vda5050.endpoint import BrokerEndpoint
-from agv_fleet_manager.vda5050.mqtt import MqttClient, MqttConnectError
+from agv_fleet_manager.vda5050.mqtt import BridgeConnection, MqttClient, MqttConnectError
 from agv_fleet_manager.vda5050.protocol import encode
 
 MFR = "ACME"
@@ -54,7 +67,7 @@ def spawn(tmp_path):
     procs: list[subprocess.Popen] = []
 
     def start(b: MosquittoBroker, serial: str, version: str, *extra: str,
-              password: str | None = None) -> subprocess.Popen:
+              password: str | None = None, ca_file: Path | None = None) -> subprocess.Popen:
         env = {**os.environ, "VDA5050_MQTT_PASSWORD": password or USERS["vehicle"]}
         log = open(tmp_path / f"{serial}.log", "wb")  # noqa: SIM115 - the child keeps it
         cmd = [sys.executable, "-m", "agv_fleet_manager.vda5050.mock_vehicle",
@@ -62,7 +75,7 @@ def spawn(tmp_path):
                "--version", version, "--map-id", "plant", "--speed", "1.0",
                "--state-period", "0.2", "--tick", "0.02", "--max-runtime", "120", *extra]
         if b.tls:
-            cmd += ["--ca-file", str(b.ca_file)]
+            cmd += ["--ca-file", str(ca_file or b.ca_file)]
         try:
             p = subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT,
                                  stdin=subprocess.DEVNULL)
@@ -148,6 +161,73 @@ class Master:
 
     def close(self) -> None:
         self.client.close()
+
+
+#: a - b - c - d - a, 2 m lanes, 1 m/s (cells of 0.5 m), stations A, B, C at a, b, c
+TINY = plant_from_dict({
+    "name": "tiny", "params": {"speed_mps": 1.0, "agv_length_m": 1.0, "agv_width_m": 0.6},
+    "nodes": [{"id": "a", "x": 0, "y": 0}, {"id": "b", "x": 2, "y": 0},
+              {"id": "c", "x": 2, "y": 2}, {"id": "d", "x": 0, "y": 2}],
+    "lanes": [{"from": "a", "to": "b"}, {"from": "b", "to": "c"}, {"from": "c", "to": "d"},
+              {"from": "d", "to": "a"}],
+    "stations": [{"id": "A", "node": "a"}, {"id": "B", "node": "b"}, {"id": "C", "node": "c"}]})
+TINY_NODES = CellNodes(CellGraph(TINY, 0.5), TINY.name)
+ON_A = ("--map-id", "tiny", "--x", "0", "--y", "0", "--last-node-id", "a", "--speed", "1.0",
+        "--pick-s", "0.6", "--drop-s", "0.6")
+
+
+class BridgeLoop:
+    """The master bridge's logic on the broker as the ROS node runs it (the node's timer is
+    the test's thread here): AGV id = serial number, the tiny plant, wall time."""
+
+    def __init__(self, endpoint: BrokerEndpoint, serial: str, version: str = "3.0") -> None:
+        self.serial = serial
+        self.bridge = FleetBridge(self.settings_for(serial, version), TINY_NODES)
+        self.conn = BridgeConnection(self.bridge, endpoint)
+        self.conn.connect(5)
+        self.events: list[tuple[str, str]] = []
+        self.statuses: list[int] = []
+        self.plan = 0
+
+    @staticmethod
+    def settings_for(serial: str, version: str = "3.0") -> BridgeSettings:
+        return BridgeSettings(protocol_version(version), MFR, (serial,), {serial: serial},
+                              TINY.params.speed_mps)
+
+    @property
+    def link(self):
+        return self.bridge.links.get(self.serial)
+
+    def step(self) -> None:
+        now = time.time()
+        self.conn.drain(now)
+        assert self.conn.send(self.bridge.tick(now)) == []
+        self.events += self.bridge.take_events()
+        states = self.bridge.states(now)
+        if states:
+            self.statuses.append(states[0].status)
+
+    def wait(self, condition, what: str, timeout_s: float = WAIT_S) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.step()
+            if condition():
+                return
+            time.sleep(0.02)
+        raise AssertionError(f"the bridge saw no {what} within {timeout_s} s; its last "
+                             f"events: {self.events[-8:]}")
+
+    def command(self, names: list[str], dt: float, hold: bool = False) -> None:
+        """A route command stamped now: be at names[k]'s cell at now + k·dt."""
+        self.plan += 1
+        now = time.time()
+        wps = tuple(WaypointSpec(now + k * dt, *TINY_NODES.xy(TINY_NODES.cell(n)),
+                                 TINY_NODES.cell(n)) for k, n in enumerate(names))
+        cmd = CommandSpec(self.serial, self.plan, now, wps, 10.0, hold)
+        assert self.conn.send(self.bridge.on_command(self.serial, cmd, now)) == []
+
+    def close(self) -> None:
+        self.conn.close()
 
 
 def line(n: int, spacing: float = 1.0) -> Route:
@@ -258,13 +338,39 @@ def test_tls_with_a_throwaway_ca(tmp_path, spawn):
             assert s.errors == () and p.poll() is None
         finally:
             master.close()
+        # the master bridge over mqtts with the CA: the vehicle's state and factsheet, and an
+        # order it drives
+        bridge = BridgeLoop(tls.endpoint("fleet"), "agv-tls-bridge")
+        try:
+            p2 = spawn(tls, "agv-tls-bridge", "3.0", *ON_A)
+            bridge.wait(lambda: bridge.link and bridge.link.state and bridge.link.factsheet,
+                        "state and factsheet over TLS")
+            assert bridge.conn.endpoint.tls and bridge.link.connection == "ONLINE"
+            bridge.command(["a", "a~b@1", "a~b@2"], dt=0.5)
+            bridge.wait(lambda: bridge.link.state.last_node_id == "a~b@2"
+                        and not bridge.link.state.driving, "the vehicle at a~b@2")
+            assert p2.poll() is None, log_of(p2)
+        finally:
+            bridge.close()
         # the client verifies the broker: without our CA (the system's CAs) it refuses
         no_ca = BrokerEndpoint("127.0.0.1", tls.port, "fleet", USERS["fleet"], tls=True)
         with pytest.raises(MqttConnectError, match="TLS with mqtts://fleet@127.0.0.1"):
             MqttClient(no_ca, "no-ca").connect(5)
+        # nor with another CA: the bridge and a vehicle say why, and which file to check
+        other_ca, _, _ = make_test_certificates(tmp_path / "other-ca")
+        wrong = BrokerEndpoint("127.0.0.1", tls.port, "fleet", USERS["fleet"], tls=True,
+                               ca_file=str(other_ca))
+        with pytest.raises(MqttConnectError, match=r"certificate verify failed.*check that "
+                           rf"ca_file \({re.escape(str(other_ca))}\) is the CA"):
+            BridgeConnection(FleetBridge(BridgeLoop.settings_for("x"), TINY_NODES),
+                             wrong).connect(5)
+        p3 = spawn(tls, "agv-wrong-ca", "3.0", ca_file=other_ca)
+        assert p3.wait(30) == 1
+        assert "TLS with mqtts://vehicle@127.0.0.1" in log_of(p3)
+        assert "certificate verify failed" in log_of(p3)
         # and plain MQTT on the TLS port gets nowhere
         plain = BrokerEndpoint("127.0.0.1", tls.port, "fleet", USERS["fleet"])
-        with pytest.raises(MqttConnectError):
+        with pytest.raises(MqttConnectError, match="closed the connection before answering"):
             MqttClient(plain, "plain-on-tls").connect(5)
 
 
@@ -299,3 +405,38 @@ def test_broker_restart_mid_run_the_vehicle_ends_its_base_and_reconnects(tmp_pat
             assert p.poll() is None, log_of(p)
         finally:
             master.close()
+
+
+@pytest.mark.mqtt
+@pytest.mark.slow  # about 3.5 s each (a vehicle process, a pick, 2 m, a drop)
+@pytest.mark.parametrize("version", ["2.1", "3.0"])
+def test_a_vehicle_process_picks_then_drops_for_a_transport_task(broker, spawn, version):
+    """The bridge attaches the pick at A and the drop at B; the vehicle does each, and the
+    AGV is STATUS_WORKING meanwhile (the planner's part, here the test's: the next leg only
+    once it no longer is)."""
+    serial = f"agv-pickdrop-{version.replace('.', '')}"
+    bridge = BridgeLoop(broker.endpoint("fleet"), serial, version)
+    try:
+        p = spawn(broker, serial, version, *ON_A)
+        bridge.wait(lambda: bridge.link and bridge.link.state and bridge.link.factsheet,
+                    "the vehicle's state and factsheet")
+        q = bridge.bridge.stations[serial]
+        bridge.bridge.on_task_status(TaskStatusSpec("t1", "active", serial, ("A", "B")))
+        bridge.command(["a", "a"], dt=0.5, hold=True)  # the planner holds it at A
+        bridge.wait(lambda: [x.kind for x in q.pending] == ["drop"], "the pick FINISHED")
+        assert STATUS_WORKING in bridge.statuses
+        bridge.wait(lambda: bridge.statuses[-1] != STATUS_WORKING, "the AGV no longer working")
+        n = len(bridge.statuses)
+        bridge.command(["a", "a~b@1", "a~b@2", "a~b@3", "b"], dt=0.5)  # the leg to B
+        bridge.wait(lambda: q.pending == [], "the drop FINISHED")
+        st = bridge.link.state
+        assert (st.last_node_id, q.failure) == ("b", "")
+        assert [(a.action_id, a.status) for a in st.action_states if not a.instant] == [
+            ("t1-pick", "FINISHED"), ("t1-drop", "FINISHED")]  # one order, two updates
+        assert STATUS_WORKING in bridge.statuses[n:]
+        bridge.wait(lambda: bridge.statuses[-1] == STATUS_IDLE, "the AGV idle at B")
+        assert not [t for lvl, t in bridge.events  # (others' retained messages aside)
+                    if lvl == "warning" and "ignoring vehicle" not in t], bridge.events
+        assert p.poll() is None, log_of(p)
+    finally:
+        bridge.close()

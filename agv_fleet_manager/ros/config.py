@@ -354,6 +354,13 @@ BRIDGE_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("allowed_deviation_m", 0.3, "allowedDeviationXY of every order node (m; more than"
               " half a cell, so a new order can start where a vehicle stopped)", "float",
               (0.0, 10.0)),
+    ParamSpec("station_type", "floor", "stationType of the pick and drop node actions ('' : "
+              "left out; VDA 5050 2.1 requires it for a pick)", "str"),
+    ParamSpec("load_type", "EPAL", "loadType of the pick and drop node actions ('' : left out;"
+              " VDA 5050 2.1 requires it for a pick)", "str"),
+    ParamSpec("request_factsheet", True, "send the instant action factsheetRequest to each "
+              "vehicle when it comes online (its factsheet is logged and checked against the "
+              "plant file)", "bool"),
 )
 
 
@@ -380,6 +387,9 @@ class BridgeConfig:
     stale_after_s: float
     resend_after_s: float
     allowed_deviation_m: float
+    station_type: str = "floor"
+    load_type: str = "EPAL"
+    request_factsheet: bool = True
 
 
 def bridge_config_from_params(values: Mapping[str, Any],
@@ -424,7 +434,7 @@ def bridge_config_from_params(values: Mapping[str, Any],
         opt["ca_file"], opt["cert_file"], opt["key_file"], p["interface_name"] or None, version,
         p["manufacturer"], dict(zip(ids, serials)) if serials else None, p["map_id"],
         p["period_s"], p["publish_period_s"], p["stale_after_s"], p["resend_after_s"],
-        p["allowed_deviation_m"])
+        p["allowed_deviation_m"], p["station_type"], p["load_type"], p["request_factsheet"])
 
 
 def bridge_password(cfg: BridgeConfig, environ: Mapping[str, str]) -> str | None:

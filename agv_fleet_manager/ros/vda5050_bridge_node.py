@@ -7,7 +7,14 @@ AGV at each multiple of ``publish_period_s`` of the node clock, all stamped with
 instant (the fleet monitor checks the fleet instant by instant); subscribes
 ``/agv/<id>/route_command`` (turned into ``order`` updates and ``instantActions``) and
 ``/agv/<id>/operator_stop`` (std_msgs/Bool: true pauses the vehicle and makes it an
-obstacle). ``/diagnostics``: one status per AGV and one for the broker, every second.
+obstacle) and ``/tasks/status`` (the planner's TaskStatus: a station-to-station task active on
+an AGV gets its ``pick`` and ``drop`` as VDA 5050 node actions on the orders' station nodes,
+and the AGV reports STATUS_WORKING while it stands there doing one, so the planner waits;
+see :mod:`agv_fleet_manager.vda5050.station_actions`). Each vehicle's ``factsheet`` is
+requested when it comes online (``request_factsheet``), logged in one line, and checked
+against the plant file (speed, body). ``/diagnostics``: one status per AGV (ERROR: an
+obstacle; WARN: its last pick or drop FAILED, with the vehicle's reason) and one for the
+broker, every second.
 
 Threads: paho-mqtt's network thread only queues what arrives (topic, payload); the executor
 drains the queue every 20 ms (and before each route command), so the bridge logic runs on
@@ -24,11 +31,9 @@ end of their base and wait).
 from __future__ import annotations
 
 import os
-import queue
-import uuid
 from dataclasses import replace
 
-from agv_fleet_msgs.msg import AgvState, RouteCommand
+from agv_fleet_msgs.msg import AgvState, RouteCommand, TaskStatus
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
@@ -36,10 +41,10 @@ from std_msgs.msg import Bool
 
 from ..core.cells import CellGraph
 from ..core.plant import load_plant
-from ..vda5050.bridge import BridgeSettings, FleetBridge
+from ..vda5050.bridge import BridgeSettings, FleetBridge, TaskStatusSpec
 from ..vda5050.cell_nodes import CellNodes
 from ..vda5050.endpoint import parse_broker_url
-from ..vda5050.mqtt import MqttClient, MqttConnectError
+from ..vda5050.mqtt import BridgeConnection, MqttConnectError
 from ..vda5050.protocol import protocol_version
 from . import _node, convert, qos
 from .config import BRIDGE_PARAMS, bridge_config_from_params, bridge_password, resolve_plant_file
@@ -57,10 +62,13 @@ class Vda5050BridgeNode(Node):
         cfg = bridge_config_from_params(values, [f.agv_id for f in plant.fleet])
         self.cfg = cfg
         cells = CellGraph(plant, plant.params.speed_mps * 1.0)
+        bodies = {a: (plant.footprint(a).length_m, plant.footprint(a).width_m)
+                  for a in cfg.agv_ids}
         settings = BridgeSettings(
             protocol_version(cfg.version), cfg.manufacturer, cfg.agv_ids, cfg.serials,
             plant.params.speed_mps, cfg.interface, cfg.period_s, cfg.stale_after_s,
-            cfg.resend_after_s, cfg.allowed_deviation_m)
+            cfg.resend_after_s, cfg.allowed_deviation_m, bodies, cfg.station_type,
+            cfg.load_type, cfg.request_factsheet)
         self.bridge = FleetBridge(settings, CellNodes(cells, cfg.map_id or plant.name))
         p = cfg.agv_topic_prefix
         self._pubs = {a: self.create_publisher(AgvState, qos.state_topic(p, a),
@@ -70,15 +78,17 @@ class Vda5050BridgeNode(Node):
                                      lambda m, a=a: self._on_command(m, a), qos.command_qos())
             self.create_subscription(Bool, f"{p}/{a}/operator_stop",
                                      lambda m, a=a: self._on_stop(m, a), qos.command_qos())
+        self.create_subscription(TaskStatus, qos.TASK_STATUS_TOPIC, self._on_task_status,
+                                 qos.task_status_qos())
         self._diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
                                                qos.diagnostics_qos())
-        self._inbox: queue.Queue = queue.Queue(maxsize=10000)
         self._period_ns = int(round(cfg.publish_period_s * 1e9))
         self._last_ns = 0
         self._online = False
         self._logged: dict[str, float] = {}
         self._why: dict[str, str] = {}  # per AGV: why it is an obstacle, as last logged
-        self.client = self._connect()
+        self.conn = self._connect()
+        self.client = self.conn.client
         self.create_timer(_TICK_S, self._tick)
         self.create_timer(1.0, self._diagnose)
         if self.get_parameter("use_sim_time").value:
@@ -88,29 +98,19 @@ class Vda5050BridgeNode(Node):
             f"VDA 5050 {cfg.version} bridge for {list(cfg.agv_ids)} on {self.client.endpoint.url}"
             f" (serials {'from the vehicles' if cfg.serials is None else 'configured'})")
 
-    def _connect(self) -> MqttClient:
+    def _connect(self) -> BridgeConnection:
         cfg = self.cfg
         endpoint = parse_broker_url(cfg.broker_url, None, cfg.ca_file, cfg.cert_file,
                                     cfg.key_file)
         endpoint = replace(endpoint, username=cfg.username,
                            password=bridge_password(cfg, os.environ))
-        client = MqttClient(endpoint, client_id=f"agv_fleet_bridge-{uuid.uuid4().hex[:8]}")
-        for f in self.bridge.subscriptions():
-            client.subscribe(f, self._on_mqtt)
+        conn = BridgeConnection(self.bridge, endpoint)  # paho's thread only queues
         try:
-            client.connect(10.0)
+            conn.connect(10.0)
         except MqttConnectError as exc:  # a configuration error: say it and stop
             raise ValueError(f"vda5050_bridge: {exc} (parameters 'broker_url', 'username', "
                              "'password_file' / 'password_env', 'ca_file')") from None
-        return client
-
-    # -- MQTT (paho's thread: only queue) -------------------------------------------------
-
-    def _on_mqtt(self, topic_name: str, payload: bytes) -> None:
-        try:
-            self._inbox.put_nowait((topic_name, payload))
-        except queue.Full:
-            pass  # the bridge is stalled; states come again, and staleness shows it
+        return conn
 
     # -- executor thread ------------------------------------------------------------------
 
@@ -119,17 +119,11 @@ class Vda5050BridgeNode(Node):
         return ns, ns * 1e-9
 
     def _drain(self, now_s: float) -> None:
-        for _ in range(2000):
-            try:
-                t, payload = self._inbox.get_nowait()
-            except queue.Empty:
-                break
-            self.bridge.on_mqtt(t, payload, now_s)
+        self.conn.drain(now_s)
 
     def _send(self, out) -> None:
-        for t, payload in out:
-            if not self.client.publish(t, payload, qos=0):
-                self._log("warning", f"not sent (broker not connected): {t}")
+        for t in self.conn.send(out):
+            self._log("warning", f"not sent (broker not connected): {t}")
 
     def _log(self, level: str, text: str, every_s: float = 10.0) -> None:
         _, now = self._now()
@@ -173,7 +167,7 @@ class Vda5050BridgeNode(Node):
         for s in states:
             spec = AgvStateSpec(s.agv_id, stamp_ns * 1e-9, s.x_m, s.y_m, s.yaw_rad,
                                 s.speed_mps, s.status, s.cell, s.edge_from, s.edge_to,
-                                s.edge_offset_m)
+                                s.edge_offset_m, s.task_id)
             m = convert.agv_state_msg(spec, self.cfg.frame_id)
             m.header.stamp = stamp
             self._pubs[s.agv_id].publish(m)
@@ -187,6 +181,11 @@ class Vda5050BridgeNode(Node):
                       "is not connected")
             return
         self._send(self.bridge.on_command(agv, convert.command_spec_from_msg(msg), now))
+        self._flush_events()
+
+    def _on_task_status(self, msg: TaskStatus) -> None:
+        """A task's new state: the station actions of the AGV it is active on."""
+        self.bridge.on_task_status(task_status_spec(msg))
         self._flush_events()
 
     def _on_stop(self, msg: Bool, agv: str) -> None:
@@ -208,15 +207,19 @@ class Vda5050BridgeNode(Node):
                     f"an obstacle for the planner: {why}" if why else "no longer an obstacle"),
                     every_s=0.0)
                 self._why[a] = why
-            d.level = DiagnosticStatus.ERROR if why else DiagnosticStatus.OK
-            d.message = (why or "ok")[:500]
+            q = self.bridge.stations[a]
+            d.level = DiagnosticStatus.ERROR if why else (
+                DiagnosticStatus.WARN if q.failure else DiagnosticStatus.OK)
+            d.message = (why or q.failure or "ok")[:500]
             if link is not None:
                 st, b = link.state, link.builder
                 kv = {"manufacturer": link.manufacturer, "serial": link.serial,
                       "connection": link.connection or "", "order_id": b.order_id or "",
                       "order_update_id": b.order_update_id,
                       "last_node_id": st.last_node_id if st else "",
-                      "paused": bool(st and st.paused)}
+                      "paused": bool(st and st.paused), "task_id": q.task_id,
+                      "station_actions": ", ".join(str(x) for x in q.pending),
+                      "factsheet": link.factsheet.summary() if link.factsheet else ""}
                 d.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
             out.append(d)
         online = self.client.connected
@@ -231,6 +234,12 @@ class Vda5050BridgeNode(Node):
     def close(self) -> None:
         """Disconnect from the broker."""
         self.client.close()
+
+
+def task_status_spec(m: TaskStatus) -> TaskStatusSpec:
+    """A TaskStatus message as plain values."""
+    return TaskStatusSpec(m.task_id, m.state, m.agv_id, tuple(m.stations), bool(m.loop),
+                          m.route, m.reason)
 
 
 def main(args=None) -> int:

@@ -9,12 +9,16 @@ Modules (all pure except :mod:`.mqtt`, the only one that imports the MQTT client
 - :mod:`.orders`: ``order`` messages from receding-horizon plans (base and horizon, order
   updates stitched at the decision point, edge speed limits) and ``instantActions``;
 - :mod:`.state`: ``state`` and ``connection`` parsed into small domain values;
-- :mod:`.vehicle`: the mock vehicle's logic, stepped by time (§6.1.4 order rejection);
-- :mod:`.bridge` (with :mod:`.vehicle_link` and :mod:`.cell_nodes`): the master bridge's
-  logic, vehicles' states for the planner and its route commands as orders (the ROS node is
-  :mod:`agv_fleet_manager.ros.vda5050_bridge_node`);
-- :mod:`.endpoint`: broker URL and credentials; :mod:`.mqtt`: paho-mqtt client and the
-  vehicle runner; :mod:`.mock_vehicle`: its command line; :mod:`.broker`: Mosquitto for tests.
+  :mod:`.factsheet`: the ``factsheet`` made (mock vehicle) and read (bridge);
+- :mod:`.vehicle` (with :mod:`.vehicle_actions`): the mock vehicle's logic, stepped by time
+  (§6.1.4 order rejection; pick, drop and instant actions);
+- :mod:`.bridge` (with :mod:`.vehicle_link`, :mod:`.cell_nodes` and
+  :mod:`.station_actions`): the master bridge's logic, vehicles' states for the planner, its
+  route commands as orders, a transport task's pick and drop as node actions (the ROS node
+  is :mod:`agv_fleet_manager.ros.vda5050_bridge_node`);
+- :mod:`.endpoint`: broker URL and credentials; :mod:`.mqtt`: paho-mqtt client, the bridge's
+  connection and the vehicle runner; :mod:`.mock_vehicle`: its command line;
+  :mod:`.broker`: Mosquitto for tests.
 
 Why these libraries (evaluated December 2026):
 

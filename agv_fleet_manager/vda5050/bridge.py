@@ -31,6 +31,13 @@ behind), ``startPause`` now and ``stopPause`` once a plan lets it go on (at the 
 sets off); when the plan takes another way than the base, ``cancelOrder`` and a new order.
 An operator stop is ``startPause`` / ``stopPause``. Action states confirm instant actions; an
 order update or instant action not confirmed after ``resend_after_s`` is sent again.
+
+Stations (:meth:`FleetBridge.on_task_status`, :mod:`.station_actions`): the planner's task
+status says which task is active on which AGV; a station-to-station task's ``pick`` (first
+station) and ``drop`` (last) go on the node where the order for that leg ends, and while the
+vehicle stands there doing it the AGV is STATUS_WORKING (the planner waits for it before the
+next leg). Factsheet: requested with ``factsheetRequest`` when a vehicle comes online, kept
+per link, logged in one line, and where it contradicts the plant file (speed, body) a warning.
 """
 
 from __future__ import annotations
@@ -41,9 +48,16 @@ from collections.abc import Sequence
 from ..control.messages import CommandSpec
 from .cell_nodes import CellNodes
 from .protocol import encode, parse_topic, protocol_version, subscription, topic
+from .station_actions import (
+    LEAVING_STATES,
+    TASK_STATES,
+    StationQueue,
+    TaskStatusSpec,
+    station_actions,
+)
 from .vehicle_link import BridgeSettings, BridgeState, VehicleLink
 
-__all__ = ["BridgeSettings", "BridgeState", "FleetBridge", "VehicleLink"]
+__all__ = ["BridgeSettings", "BridgeState", "FleetBridge", "TaskStatusSpec", "VehicleLink"]
 
 
 class FleetBridge:
@@ -56,20 +70,24 @@ class FleetBridge:
         self.links: dict[str, VehicleLink] = {}
         self._by_vid: dict[tuple[str, str], str] = {}
         self._ignored: set[tuple[str, str]] = set()
+        plant = nodes.cells.plant
+        self.station_nodes = {name: str(n) for name, n in plant.stations.items()}
+        self.stations = {a: StationQueue(a, self.events) for a in settings.agv_ids}
         if settings.serials is not None:
             for a in settings.agv_ids:
                 self._add(a, settings.manufacturer, settings.serials[a])
 
     def _add(self, agv_id: str, manufacturer: str, serial: str) -> VehicleLink:
-        link = VehicleLink(agv_id, manufacturer, serial, self.nodes, self.s, self.events)
+        link = VehicleLink(agv_id, manufacturer, serial, self.nodes, self.s, self.events,
+                           self.stations[agv_id])
         self.links[agv_id] = link
         self._by_vid[(manufacturer, serial)] = agv_id
         return link
 
     def subscriptions(self) -> list[str]:
         m = self.s.manufacturer or "+"
-        return [subscription(self.version, t, self.s.interface, m) for t in ("state",
-                                                                              "connection")]
+        return [subscription(self.version, t, self.s.interface, m)
+                for t in ("state", "connection", "factsheet")]
 
     def _link_for(self, manufacturer: str, serial: str) -> VehicleLink | None:
         agv = self._by_vid.get((manufacturer, serial))
@@ -99,6 +117,8 @@ class FleetBridge:
                 link.on_state(message, now_s)
             elif parts.subtopic == "connection":
                 link.on_connection(message)
+            elif parts.subtopic == "factsheet":
+                link.on_factsheet(message)
             else:
                 return False
             return True
@@ -129,6 +149,32 @@ class FleetBridge:
             self.events.append(("warning", f"{agv_id}: route command {cmd.plan_id} refused: "
                                 f"{exc}"))
             return []
+
+    def on_task_status(self, spec: TaskStatusSpec) -> None:
+        """A task's new state (the planner's task status): the station actions of the AGV
+        it is active on, or none once it leaves that AGV (see :mod:`.station_actions`)."""
+        if spec.state not in TASK_STATES:
+            self.events.append(("warning", f"task status {spec.task_id}: unknown state "
+                                f"{spec.state!r} (one of {', '.join(TASK_STATES)}); ignored"))
+            return
+        for agv, q in self.stations.items():
+            if q.task_id == spec.task_id and (spec.state in LEAVING_STATES or (
+                    spec.state in ("assigned", "active") and spec.agv_id != agv)):
+                q.clear(f"task {spec.task_id} {spec.state}"
+                        + (f" ({spec.reason})" if spec.reason else ""))
+        q = self.stations.get(spec.agv_id)
+        if spec.state != "active" or q is None or q.task_id == spec.task_id:
+            return  # (an AGV that is not ours: another bridge's, or a DDS one)
+        try:
+            actions = station_actions(spec, self.station_nodes, self.s.station_type,
+                                      self.s.load_type)
+        except ValueError as exc:
+            self.events.append(("warning", f"{spec.agv_id}: {exc}"))
+            actions = ()
+        q.set_task(spec.task_id, actions)
+        if actions:
+            self.events.append(("info", f"{spec.agv_id}: task {spec.task_id} active: "
+                                + ", then ".join(str(a) for a in actions)))
 
     def set_operator_stop(self, agv_id: str, on: bool, now_s: float
                           ) -> list[tuple[str, bytes]]:

@@ -44,7 +44,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--last-node-id", default="", help="the node it stands on at start")
     p.add_argument("--speed", type=float, default=1.0, help="m/s")
     p.add_argument("--action-duration", type=float, default=2.0,
-                   help="seconds a pick or drop takes")
+                   help="seconds a pick or drop takes (unless --pick-s / --drop-s)")
+    p.add_argument("--pick-s", type=float, help="seconds a pick takes")
+    p.add_argument("--drop-s", type=float, help="seconds a drop takes")
+    p.add_argument("--length", type=float, default=1.0, help="body length (m, factsheet)")
+    p.add_argument("--width", type=float, default=0.6, help="body width (m, factsheet)")
+    p.add_argument("--series", default="mock", help="the factsheet's seriesName")
     p.add_argument("--tolerance", type=float, default=0.1,
                    help="m: how close a node must be to count as reached")
     p.add_argument("--state-period", type=float, default=1.0,
@@ -68,7 +73,10 @@ def main(argv: list[str] | None = None) -> int:
         vehicle = MockVehicle(args.version, args.manufacturer, args.serial, x_m=args.x,
                               y_m=args.y, theta_rad=args.theta, map_id=args.map_id,
                               speed_mps=args.speed, action_duration_s=args.action_duration,
-                              tolerance_m=args.tolerance, last_node_id=args.last_node_id)
+                              tolerance_m=args.tolerance, last_node_id=args.last_node_id,
+                              pick_s=args.pick_s, drop_s=args.drop_s, length_m=args.length,
+                              width_m=args.width, series=args.series,
+                              state_period_s=args.state_period)
         runner = VehicleRunner(vehicle, endpoint, args.interface, args.state_period,
                                args.tick)
     except ValueError as e:

@@ -5,13 +5,18 @@
   that come back after a reconnect, and automatic reconnects (paho's own, 1 s to
   ``max_reconnect_delay_s``). Callbacks run on paho's thread: hand work to your own thread
   (the vehicle runner puts messages in a queue).
+- :class:`BridgeConnection`: the master bridge's logic (:class:`~.bridge.FleetBridge`) on a
+  broker: its subscriptions, an inbox that paho's thread only fills, drained into the bridge
+  on the owner's thread, and what the bridge answers published (the ROS node and the tests
+  run the bridge through it).
 - :class:`VehicleRunner`: a :class:`~.vehicle.MockVehicle` on a broker. It sets the last will
   (``connection`` 'CONNECTIONBROKEN' / 'CONNECTION_BROKEN', retained, QoS 1), publishes
   ``connection`` 'ONLINE' (retained, QoS 1) after every (re)connect, takes ``order`` and
   ``instantActions`` (QoS 0), steps the vehicle in real time, publishes ``state`` (QoS 0) on
-  every event and at least every ``state_period_s``, and on a clean stop publishes 'OFFLINE'
-  before it disconnects (§6.5 in 3.0, §6.14 in 2.1; QoS per §4.1 / §6.2). While the broker is
-  away the vehicle keeps its order and drives to the end of its base (§4.1).
+  every event and at least every ``state_period_s``, publishes its ``factsheet`` (retained,
+  §6.10 / §6.15) when a ``factsheetRequest`` asks for it, and on a clean stop publishes
+  'OFFLINE' before it disconnects (§6.5 in 3.0, §6.14 in 2.1; QoS per §4.1 / §6.2). While
+  the broker is away the vehicle keeps its order and drives to the end of its base (§4.1).
 """
 
 from __future__ import annotations
@@ -21,7 +26,9 @@ import queue
 import ssl
 import threading
 import time
-from collections.abc import Callable
+import uuid
+from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING
 
 import paho.mqtt.client as paho
 
@@ -29,7 +36,10 @@ from .endpoint import BrokerEndpoint
 from .protocol import encode, topic
 from .vehicle import MockVehicle
 
-__all__ = ["MqttClient", "MqttConnectError", "MqttError", "VehicleRunner"]
+if TYPE_CHECKING:
+    from .bridge import FleetBridge
+
+__all__ = ["BridgeConnection", "MqttClient", "MqttConnectError", "MqttError", "VehicleRunner"]
 
 log = logging.getLogger(__name__)
 
@@ -201,6 +211,61 @@ class MqttClient:
             self._connected.clear()
 
 
+class BridgeConnection:
+    """A :class:`~.bridge.FleetBridge` on a broker (see the module doc): the bridge logic runs
+    only on the thread that calls :meth:`drain` and :meth:`send`.
+
+    Args:
+        bridge: the bridge logic.
+        endpoint: broker and the fleet's credentials.
+        client_id: None gives ``agv_fleet_bridge-<random>``.
+    """
+
+    def __init__(self, bridge: FleetBridge, endpoint: BrokerEndpoint,
+                 client_id: str | None = None, inbox_size: int = 10000) -> None:
+        self.bridge = bridge
+        self.client = MqttClient(endpoint,
+                                 client_id or f"agv_fleet_bridge-{uuid.uuid4().hex[:8]}")
+        self._inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=inbox_size)
+        for f in bridge.subscriptions():
+            self.client.subscribe(f, self._put)
+
+    def _put(self, topic_name: str, payload: bytes) -> None:  # paho's thread: only queue
+        try:
+            self._inbox.put_nowait((topic_name, payload))
+        except queue.Full:
+            pass  # the bridge is stalled; states come again, and staleness shows it
+
+    @property
+    def endpoint(self) -> BrokerEndpoint:
+        return self.client.endpoint
+
+    @property
+    def connected(self) -> bool:
+        return self.client.connected
+
+    def connect(self, timeout_s: float = 10.0) -> None:
+        """Raises MqttConnectError (see :meth:`MqttClient.connect`)."""
+        self.client.connect(timeout_s)
+
+    def drain(self, now_s: float, limit: int = 2000) -> int:
+        """Hand what arrived (at most ``limit`` messages) to the bridge; how many."""
+        for n in range(limit):
+            try:
+                t, payload = self._inbox.get_nowait()
+            except queue.Empty:
+                return n
+            self.bridge.on_mqtt(t, payload, now_s)
+        return limit
+
+    def send(self, out: Iterable[tuple[str, bytes]]) -> list[str]:
+        """Publish the bridge's (topic, payload) pairs (QoS 0); the topics not sent."""
+        return [t for t, payload in out if not self.client.publish(t, payload, qos=0)]
+
+    def close(self) -> None:
+        self.client.close()
+
+
 class VehicleRunner:
     """Runs a :class:`~.vehicle.MockVehicle` on an MQTT broker (see the module doc).
 
@@ -225,7 +290,8 @@ class VehicleRunner:
         self._clock = clock
         v, m, s = vehicle.version, vehicle.manufacturer, vehicle.serial_number
         self.topics = {name: topic(v, m, s, name, interface)
-                       for name in ("order", "instantActions", "state", "connection")}
+                       for name in ("order", "instantActions", "state", "connection",
+                                    "factsheet")}
         self._inbox: queue.Queue[tuple[str, bytes]] = queue.Queue(maxsize=1000)
         self._online_due = threading.Event()
         self.client = MqttClient(
@@ -285,6 +351,9 @@ class VehicleRunner:
                     at = (vehicle.last_node_id, vehicle.last_node_sequence_id)
                     log.info("%s: reached node %s (sequenceId %d)%s", self.client.client_id,
                              *at, "" if self.client.connected else " while disconnected")
+                if vehicle.factsheet_due and self.client.connected:
+                    self.client.publish(self.topics["factsheet"],
+                                        encode(vehicle.factsheet_message()), retain=True)
                 if self._online_due.is_set() and self.client.connected:
                     self._online_due.clear()
                     self.client.publish(self.topics["connection"],

@@ -52,16 +52,24 @@ class NodeAction:
 
     ``parameters``: ``(key, value)`` pairs (``("stationType", "floor")``); ``blocking_type``
     'HARD' (nothing else, no driving), 'SOFT' (no driving), 'NONE'; 'SINGLE' is 3.0 only.
+    ``action_id``: the actionId to send; None makes one from the order, the node's sequenceId
+    and the action's place (a stable id given here is the same in every order update, so the
+    vehicle knows the action it already has).
     """
 
     action_type: str
     blocking_type: str = "HARD"
     parameters: tuple[tuple[str, Any], ...] = ()
+    action_id: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.action_type, str) or not self.action_type:
             raise ValueError(f"action_type must be a non-empty string, got "
                              f"{self.action_type!r}")
+        if self.action_id is not None and (not isinstance(self.action_id, str)
+                                           or not self.action_id):
+            raise ValueError(f"action_id must be a non-empty string or None, got "
+                             f"{self.action_id!r}")
         if self.blocking_type not in _BLOCKING:
             raise ValueError(f"blocking_type {self.blocking_type!r}; use one of {_BLOCKING}")
 
@@ -198,6 +206,15 @@ class OrderBuilder:
     def decision_index(self) -> int:
         """Route index of the decision point (the last base node)."""
         return self._decision
+
+    def sent_action_ids(self, i: int) -> tuple[str, ...]:
+        """The actionIds of route node ``i`` as the vehicle has it: as first sent once the
+        node is released (a released node is resent unchanged), else as it will be sent."""
+        if i in self._sent:
+            return tuple(a["actionId"] for a in self._sent[i]["actions"])
+        n = self._nodes[i]
+        return tuple(a.action_id or f"{self.order_id}-{2 * i}-{k}-{a.action_type}"
+                     for k, a in enumerate(n.actions))
 
     @property
     def finished(self) -> bool:
@@ -379,8 +396,9 @@ class OrderBuilder:
                                          if self.version.deviation_is_ellipse else float(d))
         actions = []
         for k, a in enumerate(n.actions):
-            act: dict[str, Any] = {"actionId": f"{self.order_id}-{2 * i}-{k}-{a.action_type}",
-                                   "actionType": a.action_type, "blockingType": a.blocking_type}
+            action_id = a.action_id or f"{self.order_id}-{2 * i}-{k}-{a.action_type}"
+            act: dict[str, Any] = {"actionId": action_id, "actionType": a.action_type,
+                                   "blockingType": a.blocking_type}
             if a.blocking_type == "SINGLE" and self.version.major < 3:
                 raise ValueError(f"node {n.node_id}: blocking type 'SINGLE' is VDA 5050 3.0 "
                                  "only; use 'HARD' for 2.1")

@@ -13,14 +13,11 @@ What it does, per the standard (3.0 section numbers; 2.1 in brackets):
   an order counts as traversed on acceptance and is not in ``nodeStates``; reaching a node
   removes it and the edge before it from ``nodeStates``/``edgeStates`` and sets ``lastNodeId``
   and ``lastNodeSequenceId`` (§6.6.2 [§6.10.2]).
-- Node actions ``pick`` and ``drop``: 'WAITING' until their node is reached, then 'RUNNING'
-  for ``action_duration_s``, then 'FINISHED'; one at a time in order; no driving while a
-  'SOFT' or 'HARD' one waits or runs (§6.2.2 [§6.12]).
-- Instant actions: ``cancelOrder`` (stops at once, drops nodes, edges and waiting actions,
-  keeps orderId and orderUpdateId; 'FAILED' with 'NO_ORDER_TO_CANCEL' when there is no active
-  order, §6.1.3 [§6.6.3]), ``startPause``/``stopPause`` (``paused``; actions pause too),
-  ``stateRequest``, and in 3.0 ``clearInstantActions``; any other is 'FAILED' (3.0 also reports
-  'INVALID_INSTANT_ACTION').
+- Actions (:mod:`.vehicle_actions`, its base class): node actions ``pick`` and ``drop``
+  ('WAITING', 'INITIALIZING', 'RUNNING' for ``pick_s`` / ``drop_s``, 'FINISHED'; they load
+  and unload, and hold the vehicle while they run), the instant actions ``cancelOrder``,
+  ``startPause``/``stopPause``, ``stateRequest``, ``factsheetRequest`` (its factsheet from its
+  parameters) and in 3.0 ``clearInstantActions``.
 - Order rejection, §6.1.4 [§6.6.4], checked in the order of Figure 8; a refused order changes
   nothing but ``errors``, where its error stays until an order is accepted. The error types:
 
@@ -57,11 +54,10 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
-from .orders import NODE_ACTION_TYPES
 from .protocol import (
     Headers,
     ProtocolVersion,
@@ -69,11 +65,12 @@ from .protocol import (
     protocol_version,
     validate,
 )
+from .vehicle_actions import DONE as _DONE
+from .vehicle_actions import VehicleAction, VehicleActions
 
 __all__ = ["ERROR_TYPES", "MockVehicle", "Outcome"]
 
 EPS = 1e-9
-MAX_INSTANT_STATES = 200  # instant action states kept (3.0 keeps them until cleared)
 
 #: rejection case (3.0 error type, or our name) -> error type per version name; None: ignore
 ERROR_TYPES: dict[str, dict[str, str | None]] = {
@@ -94,7 +91,6 @@ ERROR_TYPES: dict[str, dict[str, str | None]] = {
     "INVALID_INSTANT_ACTION": {"3.0": "INVALID_INSTANT_ACTION", "2.1": None},
 }
 _ORDER_MODES = ("AUTOMATIC", "SEMIAUTOMATIC", "INTERVENED")  # §6.1.4.9: modes taking orders
-_DONE = ("FINISHED", "FAILED")
 
 
 @dataclass(frozen=True)
@@ -130,25 +126,17 @@ class _Edge:
     max_speed: float | None
 
 
-@dataclass
-class _Action:
-    action_id: str
-    action_type: str
-    blocking: str
-    status: str
-    remaining_s: float
-    instant: bool = False
-    parameters: dict = field(default_factory=dict)
-
-
-class MockVehicle:
+class MockVehicle(VehicleActions):
     """One mock vehicle (see the module doc).
 
     Args:
         version: "2.1" or "3.0".
         x_m, y_m, theta_rad, map_id: where it starts.
         speed_mps: driving speed (an edge's limit can lower it).
-        action_duration_s: how long a pick or drop takes.
+        action_duration_s: how long a pick or a drop takes, unless ``pick_s`` / ``drop_s``
+            say otherwise.
+        length_m, width_m: its body (for the factsheet); series: its factsheet's seriesName;
+            state_period_s: its longest time between states (the factsheet says so).
         tolerance_m: how close to a node it must be for the node to count as reached when the
             node gives no (or a zero) ``allowedDeviationXY``.
         maps: the map ids it knows (default: ``map_id`` only).
@@ -160,21 +148,30 @@ class MockVehicle:
                  *, x_m: float = 0.0, y_m: float = 0.0, theta_rad: float = 0.0,
                  map_id: str = "map", speed_mps: float = 1.0, action_duration_s: float = 2.0,
                  tolerance_m: float = 0.1, maps: tuple[str, ...] | None = None,
-                 last_node_id: str = "", clock: Callable[[], datetime] | None = None) -> None:
+                 last_node_id: str = "", clock: Callable[[], datetime] | None = None,
+                 pick_s: float | None = None, drop_s: float | None = None,
+                 length_m: float = 1.0, width_m: float = 0.6, series: str = "mock",
+                 state_period_s: float = 1.0) -> None:
         self.version = protocol_version(version)
         self.headers = Headers(self.version, manufacturer, serial_number, clock)
         for name, value in (("x_m", x_m), ("y_m", y_m), ("theta_rad", theta_rad)):
             if not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"{name} = {value!r} is not a finite number")
+        pick_s = action_duration_s if pick_s is None else pick_s
+        drop_s = action_duration_s if drop_s is None else drop_s
         for name, value in (("speed_mps", speed_mps), ("action_duration_s", action_duration_s),
-                            ("tolerance_m", tolerance_m)):
+                            ("tolerance_m", tolerance_m), ("pick_s", pick_s),
+                            ("drop_s", drop_s), ("length_m", length_m), ("width_m", width_m),
+                            ("state_period_s", state_period_s)):
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} = {value!r}; give a positive number")
         self.x, self.y, self.theta = float(x_m), float(y_m), float(theta_rad)
         self.map_id = map_id
         self.maps = tuple(maps) if maps is not None else (map_id,)
         self.speed_mps = float(speed_mps)
-        self.action_duration_s = float(action_duration_s)
+        self.pick_s, self.drop_s = float(pick_s), float(drop_s)
+        self.length_m, self.width_m = float(length_m), float(width_m)
+        self.series, self.state_period_s = series, float(state_period_s)
         self.tolerance_m = float(tolerance_m)
         self.operating_mode = "AUTOMATIC"
         self.order_id = ""
@@ -184,13 +181,13 @@ class MockVehicle:
         self.driving = False
         self.paused = False
         self.cancelled = False
-        self.load: str | None = None  # the load type it carries
+        self.load: dict[str, str] | None = None  # the load it carries (loadId, loadType)
         self._nodes: list[_Node] = []  # ahead, in order (nodeStates)
         self._edges: list[_Edge] = []  # ahead (edgeStates)
         self._decision: tuple[str, int] | None = None  # last base node (nodeId, sequenceId)
         self._order_body: dict | None = None  # the last accepted order without its header
-        self._actions: dict[str, _Action] = {}  # actionStates (2.1: instant ones too)
-        self._instant: dict[str, _Action] = {}  # 3.0 instantActionStates
+        self._actions: dict[str, VehicleAction] = {}  # actionStates (2.1: instant ones too)
+        self._instant: dict[str, VehicleAction] = {}  # 3.0 instantActionStates
         self._queue: list[str] = []  # triggered order actions, run one at a time
         self._errors: list[tuple[str, dict]] = []  # (clears on: "order" | "instant", error)
 
@@ -376,7 +373,7 @@ class MockVehicle:
                                "mapId": self.map_id, v.position_valid_field: True},
             "driving": self.driving,
             "paused": self.paused,
-            "loads": [] if self.load is None else [{"loadType": self.load}],
+            "loads": [] if self.load is None else [dict(self.load)],
             "actionStates": [self._action_state(a) for a in self._actions.values()],
             v.power_field: {v.charge_field: 100.0, "charging": False},
             "operatingMode": self.operating_mode,
@@ -402,7 +399,8 @@ class MockVehicle:
         order or update, a node reached, driving, paused, action states, errors, mode."""
         return (self.order_id, self.order_update_id, self.last_node_id,
                 self.last_node_sequence_id, len(self._nodes), len(self._edges), self.driving,
-                self.paused, self.operating_mode, self.load,
+                self.paused, self.operating_mode,
+                None if self.load is None else tuple(sorted(self.load.items())),
                 tuple(a.status for a in self._actions.values()),
                 tuple(a.status for a in self._instant.values()), self.error_types())
 
@@ -428,17 +426,6 @@ class MockVehicle:
         self._errors = [(c, e) for c, e in self._errors if e["errorType"] != error_type]
         self._errors.append((clears, error))
         return Outcome(False, case=case, error_type=error_type, reason=reason)
-
-    def _unsupported_action(self, message) -> tuple[str, str] | None:
-        for kind in ("nodes", "edges"):
-            for i, item in enumerate(message[kind]):
-                for a in item["actions"]:
-                    if kind == "edges" or a["actionType"] not in NODE_ACTION_TYPES:
-                        where = "an edge" if kind == "edges" else "a node"
-                        return a["actionId"], (
-                            f"{kind}[{i}]: action {a['actionType']!r} on {where}; this "
-                            f"vehicle performs {list(NODE_ACTION_TYPES)} on nodes only")
-        return None
 
     def _reaches(self, node: Mapping[str, Any]) -> bool:
         """Whether the vehicle stands on ``node`` or within its deviation range (§6.1.1)."""
@@ -466,10 +453,7 @@ class MockVehicle:
                              pos.get("y"), pos.get("mapId"), pos.get("allowedDeviationXY"),
                              [a["actionId"] for a in n["actions"]]))
             for a in n["actions"]:
-                params = {p["key"]: p["value"] for p in a.get("actionParameters", ())}
-                self._actions[a["actionId"]] = _Action(
-                    a["actionId"], a["actionType"], a["blockingType"], "WAITING",
-                    self.action_duration_s, parameters=params)
+                self._actions[a["actionId"]] = self._order_action(a)
         return out
 
     def _edges_of(self, message) -> list[_Edge]:
@@ -521,62 +505,6 @@ class MockVehicle:
         self._nodes, self._edges = [], []
         self.driving = False
 
-    # --- inside: instant actions ----------------------------------------------------------
-
-    def _instant_action(self, a: Mapping[str, Any]) -> None:
-        kind, action_id = a["actionType"], a["actionId"]
-        act = _Action(action_id, kind, a["blockingType"], "RUNNING", 0.0, instant=True)
-        store = self._instant if self.version.instant_actions_apart else self._actions
-        store[action_id] = act
-        self._trim(store)
-        params = {p["key"]: p["value"] for p in a.get("actionParameters", ())}
-        if kind == "cancelOrder":
-            wanted = params.get("orderId")
-            if self.idle or self.cancelled or (wanted is not None and wanted != self.order_id):
-                act.status = "FAILED"
-                self._refuse("NO_ORDER_TO_CANCEL", {}, "instantActions",
-                             "no active order to cancel" if wanted is None or self.idle
-                             else f"order {wanted} is not the active one ({self.order_id})",
-                             action_id=action_id)
-                return
-            self._clear_order()
-            self.cancelled = True
-        elif kind == "startPause":
-            self.paused, self.driving = True, False
-            for x in self._actions.values():
-                if x.status == "RUNNING" and not x.instant:
-                    x.status = "PAUSED"
-        elif kind == "stopPause":
-            self.paused = False
-            for x in self._actions.values():
-                if x.status == "PAUSED":
-                    x.status = "RUNNING"
-        elif kind == "clearInstantActions" and self.version.instant_actions_apart:
-            for k in [k for k, x in self._instant.items() if x.status in _DONE]:
-                del self._instant[k]
-            self._instant[action_id] = act
-        elif kind != "stateRequest":
-            act.status = "FAILED"
-            self._refuse("INVALID_INSTANT_ACTION", {}, "instantActions",
-                         f"instant action {kind!r} is not supported; this vehicle does "
-                         "cancelOrder, startPause, stopPause, stateRequest",
-                         action_id=action_id)
-            return
-        act.status = "FINISHED"
-        self._errors = [(c, e) for c, e in self._errors if c != "instant"]
-
-    @staticmethod
-    def _trim(store: dict[str, _Action]) -> None:
-        for k in [k for k, a in store.items() if a.status in _DONE][
-                : max(0, len(store) - MAX_INSTANT_STATES)]:
-            del store[k]
-
-    def _action_state(self, a: _Action) -> dict:
-        status = a.status
-        if status not in self.version.action_statuses:  # 2.1's schema has no PAUSED
-            status = "RUNNING"
-        return {"actionId": a.action_id, "actionType": a.action_type, "actionStatus": status}
-
     # --- inside: motion and actions -------------------------------------------------------
 
     def _target(self) -> tuple[_Node, _Edge] | None:
@@ -615,29 +543,6 @@ class MockVehicle:
             self._edges.pop(0)
         self.last_node_id, self.last_node_sequence_id = n.node_id, n.seq
         self._queue += [k for k in n.actions if k in self._actions]
-
-    def _blocked(self) -> bool:
-        """Whether a triggered SOFT or HARD action keeps the vehicle from driving."""
-        return any(self._actions[k].blocking in ("SOFT", "HARD") for k in self._queue)
-
-    def _work(self, t: float, until_unblocked: bool = False) -> float:
-        """Run the triggered actions for ``t`` s, one at a time; the time left."""
-        for _ in range(len(self._queue) + 1):
-            if t <= EPS or not self._queue or (until_unblocked and not self._blocked()):
-                break
-            a = self._actions[self._queue[0]]
-            a.status = "RUNNING"
-            use = min(t, a.remaining_s)
-            a.remaining_s -= use
-            t -= use
-            if a.remaining_s <= EPS:
-                a.status = "FINISHED"
-                self._queue.pop(0)
-                if a.action_type == "pick":
-                    self.load = str(a.parameters.get("loadType", "unknown"))
-                elif a.action_type == "drop":
-                    self.load = None
-        return t
 
 
 def _body(message: Mapping[str, Any]) -> dict:

@@ -13,13 +13,16 @@ from ..control.messages import (
     STATUS_HOLDING,
     STATUS_IDLE,
     STATUS_MOVING,
+    STATUS_WORKING,
     CommandSpec,
 )
 from ..core.cells import CellId
 from .cell_nodes import CellNodes, CommandPath
+from .factsheet import Factsheet, parse_factsheet, plant_conflicts
 from .orders import OrderBuilder, instant_actions_message
 from .protocol import ProtocolVersion
 from .state import VehicleState, parse_connection, parse_state
+from .station_actions import StationQueue
 from .vehicle import ERROR_TYPES
 
 __all__ = ["BridgeSettings", "BridgeState", "VehicleLink"]
@@ -33,7 +36,11 @@ _MAX_RESENDS = 3
 @dataclass(frozen=True)
 class BridgeSettings:
     """What every link shares. ``serials``: AGV id -> serialNumber; None: found from the
-    vehicles' messages (serialNumber = AGV id; ``manufacturer`` '' takes any)."""
+    vehicles' messages (serialNumber = AGV id; ``manufacturer`` '' takes any).
+    ``footprints``: AGV id -> (length_m, width_m) of its body in the plant file (checked
+    against its factsheet); ``station_type``, ``load_type``: the pick and drop parameters
+    ('' : left out); ``request_factsheet``: send ``factsheetRequest`` when a vehicle comes
+    online."""
 
     version: ProtocolVersion
     manufacturer: str
@@ -45,6 +52,10 @@ class BridgeSettings:
     stale_after_s: float = 1.0
     resend_after_s: float = 1.0
     allowed_deviation_m: float | None = 0.3
+    footprints: Mapping[str, tuple[float, float]] | None = None
+    station_type: str = "floor"
+    load_type: str = "EPAL"
+    request_factsheet: bool = True
 
 
 @dataclass(frozen=True)
@@ -62,13 +73,15 @@ class BridgeState:
     edge_to: str
     edge_offset_m: float
     obstacle: str  # why it is STATUS_ERROR ('' when it is not)
+    task_id: str = ""  # its active task, as the planner's task status said
 
 
 class VehicleLink:
     """One vehicle (see the module doc); ``events`` collects (level, text) for the log."""
 
     def __init__(self, agv_id: str, manufacturer: str, serial: str, nodes: CellNodes,
-                 settings: BridgeSettings, events: list) -> None:
+                 settings: BridgeSettings, events: list,
+                 stations: StationQueue | None = None) -> None:
         self.agv_id, self.manufacturer, self.serial = agv_id, manufacturer, serial
         self.nodes, self.s, self.events = nodes, settings, events
         self.version = settings.version
@@ -91,6 +104,9 @@ class VehicleLink:
         self.operator = False
         self.refused = ""  # the vehicle refused our order (why)
         self.lost = ""  # why its newest state gave no position
+        self.stations = stations if stations is not None else StationQueue(agv_id, events)
+        self.factsheet: Factsheet | None = None
+        self._factsheet_due = settings.request_factsheet  # send factsheetRequest when heard
 
     def _log(self, level: str, text: str) -> None:
         self.events.append((level, f"{self.agv_id} ({self.manufacturer}/{self.serial}): {text}"))
@@ -109,6 +125,7 @@ class VehicleLink:
         self._take_pose(st, now_s)
         self.state, self.heard_s = st, now_s
         self._confirm(st)
+        self.stations.on_state(st)
 
     def on_connection(self, message: Mapping) -> None:
         c = parse_connection(message, self.version)
@@ -117,7 +134,24 @@ class VehicleLink:
                              f"of {self.manufacturer}/{self.serial}")
         if c.state != self.connection:
             self._log("info" if c.state == "ONLINE" else "warning", f"connection {c.state}")
+            if c.state == "ONLINE":
+                self._factsheet_due = self.s.request_factsheet
         self.connection = c.state
+
+    def on_factsheet(self, message: Mapping) -> None:
+        """Take a ``factsheet``: keep it, log it and where it contradicts the plant.
+        Raises Vda5050ValidationError / ValueError (refused, nothing changed)."""
+        f = parse_factsheet(message, self.version)
+        if (f.manufacturer, f.serial_number) != (self.manufacturer, self.serial):
+            raise ValueError(f"factsheet of {f.manufacturer}/{f.serial_number} on the topic "
+                             f"of {self.manufacturer}/{self.serial}")
+        if f == self.factsheet:
+            return  # the same again (retained, or resent)
+        self.factsheet = f
+        self._log("info", f"factsheet: {f.summary()}")
+        body = (self.s.footprints or {}).get(self.agv_id, (None, None))
+        for why in plant_conflicts(f, self.s.speed_mps, *body):
+            self._log("warning", why)
 
     def _take_pose(self, st: VehicleState, now_s: float) -> None:
         p, pose = st.position, None
@@ -208,15 +242,18 @@ class VehicleLink:
         x, y, yaw = self._at(now_s if at_s is None else at_s)
         why = self.obstacle(now_s)
         st = self.state
+        cell, _ = self.nodes.cells.nearest_cell(x, y)
         if why:
             status = STATUS_ERROR
+        elif self.stations.working(st, self.nodes.node_id(cell)):
+            status = STATUS_WORKING  # a pick or drop: it stands at its station
         elif st.driving:
             status = STATUS_MOVING
         else:
             status = STATUS_HOLDING if st.node_states or st.paused else STATUS_IDLE
-        cell, _ = self.nodes.cells.nearest_cell(x, y)
-        return BridgeState(self.agv_id, x, y, yaw, self.speed if st.driving else 0.0, status,
-                           cell, *self.nodes.lane_of(cell, x, y), why)
+        moving = st.driving and status != STATUS_WORKING
+        return BridgeState(self.agv_id, x, y, yaw, self.speed if moving else 0.0, status,
+                           cell, *self.nodes.lane_of(cell, x, y), why, self.stations.task_id)
 
     def _at(self, at_s: float) -> tuple[float, float, float]:
         """The pose at ``at_s``: the newest reported one, and while it drives, moved on towards
@@ -264,8 +301,11 @@ class VehicleLink:
 
     def _new_order(self, path: CommandPath, now_s: float) -> list[tuple[str, dict]]:
         st, b = self.state, self.builder
-        order = b.start(self.nodes.route(path.cells), path.base_end,
+        route, k, _ = self.stations.attach(self.nodes.route(path.cells))
+        order = b.start(route, path.base_end,
                         dict(path.limits_mps) or None)  # first: it may refuse (no change)
+        if k is not None:
+            self.stations.sent(b.order_id, 2 * k)
         out = []
         if st.node_states or st.edge_states:  # it still has an order: drop that first
             params = ([{"key": "orderId", "value": st.order_id}]
@@ -293,11 +333,17 @@ class VehicleLink:
                 return [self._pause(now_s, "the plan holds it before its base end")]
             return []
         release, order = path.base_end - j, []
+        tail, k, added = self.stations.attach(  # a pick or drop at the end of this leg
+            self.nodes.route(path.cells[j:]), b.sent_action_ids(d),
+            self.stations.recorded_index(b.order_id, d))
+        shift = 1 if added else 0  # a node added after the decision point to carry it
+        release += shift  # (where the vehicle is, or is about to be): released
         if release > 0:  # built first: it may refuse (then nothing has changed)
-            limits = {d + i - j: v for i, v in path.limits_mps.items()
+            limits = {d + i - j + shift: v for i, v in path.limits_mps.items()
                       if j <= i < path.base_end}
-            order = [("order", b.reroute(self.nodes.route(path.cells[j:]), release,
-                                         limits or None))]
+            order = [("order", b.reroute(tail, release, limits or None))]
+            if k is not None:
+                self.stations.sent(b.order_id, 2 * (d + k))
             self.sent_s = now_s if self.sent_s is None else self.sent_s
         out = []
         if not path.on_time(j):  # the plan waits before the base end: it would be early
@@ -343,8 +389,14 @@ class VehicleLink:
         return [self._instant(self.builder.pause(), "startPause", now_s)]
 
     def tick(self, now_s: float) -> list[tuple[str, dict]]:
-        """Timed work: a scheduled resume, and resending what was not confirmed."""
+        """Timed work: a scheduled resume, the factsheet request, and resending what was not
+        confirmed."""
         out = []
+        if self._factsheet_due and self.connection not in ("CONNECTION_BROKEN", "OFFLINE") \
+                and (self.connection == "ONLINE" or self.state is not None):
+            self._factsheet_due = False
+            out.append(self._instant(self._action("factsheetRequest"), "factsheetRequest",
+                                     now_s))
         if self.hold_pause and self.resume_at is not None and now_s >= self.resume_at - EPS_T:
             out.append(self._instant(self.builder.resume(), "stopPause", now_s))
             self.hold_pause, self.resume_at = False, None

@@ -26,3 +26,6 @@ vda5050_bridge:
     stale_after_s: 1.0           # no state for this long: the AGV is an obstacle
     resend_after_s: 1.0          # unconfirmed orders / instant actions are sent again after this
     allowed_deviation_m: 0.3     # allowedDeviationXY of the order nodes, m
+    station_type: floor          # stationType of pick/drop ('' : left out; 2.1 needs it for pick)
+    load_type: EPAL              # loadType of pick/drop ('' : left out; 2.1 needs it for pick)
+    request_factsheet: true      # factsheetRequest when a vehicle comes online
