@@ -82,3 +82,45 @@ def test_one_teleport_is_followed_but_a_shared_id_is_a_duplicate(paper_plant, pa
     assert not [e for e in fm.cycle_snapshot(t, 2, 5.0).snapshot.agvs
                 if fm.is_ghost(e.agv_id)]
     fm.shutdown()
+
+
+def test_an_agv_that_stands_while_told_to_move_is_non_compliant_the_others_not(
+        paper_plant, paper_cells, config):
+    """Commands handed out every period; every AGV reports once a second where its command
+    puts it, except one that stands: it is flagged after two commands, planned as an
+    obstacle where it stands (hold commands), and the followers are never flagged."""
+    from agv_fleet_manager.control.messages import build_commands, command_cell_at
+
+    fm, ids = _manager(paper_plant, paper_cells, config)
+    _start(fm, paper_plant, paper_cells)
+    lazy = paper_plant.fleet[0]
+    flagged, others = [], []
+    t = 0.0
+    for cycle in range(1, 7):
+        dec = fm.plan_cycle(t, cycle, stale_after_s=2.0, deadline_s=5.0, require_all=False)
+        cmds = build_commands(dec.outcome.plan, t, paper_cells, config.dt_s,
+                              config.horizon_s, cycle)
+        fm.hand_out(dec.outcome.plan, cmds)
+        for k in range(1, int(config.period_s) + 1):
+            tt = t + k * config.dt_s
+            for c in cmds:
+                if c.agv_id == lazy.agv_id:
+                    p = fm.report_state(_at(paper_cells, lazy.start, c.agv_id, tt), now_s=tt)
+                    flagged.append((tt, p.kind if p else None))
+                else:
+                    x, y = paper_cells.xy[command_cell_at(c, tt)]
+                    p = fm.report_state(StateReport(c.agv_id, tt, float(x), float(y), 0.5,
+                                                    STATUS_MOVING), now_s=tt)
+                    others.append(p)
+        t += config.period_s
+    assert all(p is None for p in others), [p for p in others if p][:3]
+    kinds = [k for _, k in flagged]
+    first = kinds.index("non_compliant")
+    assert first <= 2 * int(config.period_s) and all(k == "non_compliant"
+                                                     for k in kinds[first:])
+    p = fm.tracker.tracks[lazy.agv_id].bad
+    assert p.kind == "non_compliant" and "non-compliant" in p.detail
+    snap = fm.cycle_snapshot(t, 99, 2.0).snapshot
+    me = next(a for a in snap.agvs if a.agv_id == lazy.agv_id)
+    assert me.path_ahead == (paper_cells.node_cell[lazy.start],) and not me.active
+    fm.shutdown()

@@ -216,7 +216,7 @@ class Coordinator(ManeuverRule):
         if not waiting.any():
             return
         paths = [a.path_ahead(look) for a in agvs]
-        blocker = waits_for(cur, paths, waiting, self._near)
+        blocker = waits_for(cur, paths, waiting, self._near, holding)
         prio = np.array([self._maneuver_priority() if a.maneuver is not None else
                          pol.priority(a.age_steps if pol.priority_by == "age" else a.still_steps,
                                       self._rank(i)) for i, a in enumerate(agvs)])

@@ -295,13 +295,15 @@ class DetourSearch:
 
 
 def waits_for(cells_now: np.ndarray, paths: list, waiting: np.ndarray,
-              near: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+              near: tuple[np.ndarray, np.ndarray] | None = None,
+              parked: np.ndarray | None = None) -> np.ndarray:
     """The wait-for graph as an array: ``blocker[i]`` is the first other AGV in the way of
     AGV i's path ahead, for the waiting AGVs (``waiting[i]``), else −1. In the way: its cell
     lies on the path or, with ``near`` (CSR per cell: the cells whose centres are closer than
-    the safety distance, :class:`~agv_fleet_manager.core.clearance.PlaneConflicts`), closer
-    to a cell of the path than the safety distance (an AGV parked beside an aisle blocks it
-    as much as one in it).
+    the safety distance, :class:`~agv_fleet_manager.core.clearance.PlaneConflicts`) for the
+    ``parked`` AGVs, closer to a cell of the path than the safety distance (an AGV parked
+    beside an aisle blocks it as much as one in it; one that waits beside it is left to the
+    route problem).
 
     ``cells_now[i]`` is AGV i's cell, ``paths[i]`` its cells ahead (``paths[i][0]`` its cell).
     One dict lookup per path cell (and near cell); no comparison of all pairs.
@@ -317,7 +319,8 @@ def waits_for(cells_now: np.ndarray, paths: list, waiting: np.ndarray,
                 ptr, idx = near
                 for n in idx[ptr[c]:ptr[c + 1]]:
                     k = at.get(int(n))
-                    if k is not None and k != i and int(n) != mine:
+                    if (k is not None and k != i and int(n) != mine
+                            and (parked is None or parked[k])):
                         j = k
                         break
             if j is not None and j != i:

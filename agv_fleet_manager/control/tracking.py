@@ -39,6 +39,12 @@ PAST_LIMIT_S = 30.0
 #: duplicate id; it counts as one until no report has jumped for DUPLICATE_WINDOW_S
 DUPLICATE_JUMPS = 3
 DUPLICATE_WINDOW_S = 10.0
+#: an AGV farther than this many cells (and at least 0.6 m) from where its command puts it
+COMPLIANCE_TOLERANCE_CELLS = 1.2
+#: ... in COMPLIANCE_STRIKES commands in a row is non-compliant, and stays so this long
+#: (s, report stamps) after it last was
+COMPLIANCE_HOLD_S = 10.0
+COMPLIANCE_STRIKES = 2  # commands in a row
 
 
 @dataclass
@@ -201,6 +207,8 @@ class FleetTracker:
                 problem = self._apply_pose(tr, r)
                 if problem is None and r.stamp_s >= tr.stamp_s - EPS_T:
                     tr.working = r.status == STATUS_WORKING
+                if problem is None and r.stamp_s >= tr.stamp_s - EPS_T:
+                    problem = self._compliance(tr, r)
                 if problem is None and r.status == STATUS_ERROR:
                     problem = InputProblem(
                         "agv_error", tr.agv_id, f"it reports STATUS_ERROR at cell {tr.cell} "
@@ -260,6 +268,63 @@ class FleetTracker:
                 f"{sorted(tr.ghost_cells | {tr.cell})}")
         if tr.ghost_cells:
             tr.ghost_cells, tr.jump_cells, tr.jumps = frozenset(), set(), []
+        return None
+
+    def _compliance(self, tr: Vehicle, r: StateReport) -> InputProblem | None:
+        """An AGV that does not follow its commands (moving when told to hold, too fast, off
+        its route, not moving) is non-compliant: an uncontrolled obstacle where it reports
+        itself, until it has complied for COMPLIANCE_HOLD_S. Each plan starts where the AGV
+        is, so one command shows little: a command ends with a strike when some report
+        during it was farther than the tolerance (COMPLIANCE_TOLERANCE_CELLS cells, at
+        least 0.6 m) from where it put the AGV at that report's stamp; COMPLIANCE_STRIKES
+        commands in a row, or one report three tolerances off, make it non-compliant."""
+        cmd = tr.command
+        tol = max(0.6, COMPLIANCE_TOLERANCE_CELLS * self.config.cell_length_m)
+        if cmd is None or not cmd.waypoints or r.stamp_s < cmd.waypoints[0].stamp_s - EPS_T:
+            return self._still_noncompliant(tr, r, None)
+        if tr.off_plan != cmd.plan_id:  # the previous command is over: judge it
+            if tr.off_plan is not None:
+                tr.strikes = tr.strikes + 1 if tr.max_off > tol else 0
+            tr.off_plan, tr.max_off = cmd.plan_id, 0.0
+        t = min(r.stamp_s, cmd.expires_s)
+        wps = cmd.waypoints
+        k = 0
+        while k + 1 < len(wps) and wps[k + 1].stamp_s <= t + EPS_T:
+            k += 1
+        w0 = wps[k]
+        if k + 1 < len(wps):  # between two waypoints: where the timed route is then
+            w1 = wps[k + 1]
+            f = min(max((t - w0.stamp_s) / max(w1.stamp_s - w0.stamp_s, EPS_T), 0.0), 1.0)
+            ex, ey = w0.x + f * (w1.x - w0.x), w0.y + f * (w1.y - w0.y)
+        else:
+            ex, ey = w0.x, w0.y
+        off = math.hypot(r.x - ex, r.y - ey)
+        tr.max_off = max(tr.max_off, off)
+        strikes = tr.strikes + (1 if tr.max_off > tol else 0)
+        if strikes < COMPLIANCE_STRIKES and off <= 3 * tol:
+            return self._still_noncompliant(tr, r, None)
+        tr.noncompliant_until = r.stamp_s + COMPLIANCE_HOLD_S
+        how = ("moving while told to hold" if cmd.hold else
+               "not where its commands put it (standing, too slow or too fast, or off its "
+               "route)")
+        return self._still_noncompliant(tr, r, InputProblem(
+            "non_compliant", tr.agv_id,
+            f"non-compliant: at ({r.x:.2f}, {r.y:.2f}) m, {off:.2f} m from where plan "
+            f"{cmd.plan_id} puts it at {r.stamp_s:.2f} s ({ex:.2f}, {ey:.2f}), off by more "
+            f"than {tol:.2f} m in {strikes} command(s) in a row: {how}; planned as an "
+            "uncontrolled obstacle where it reports itself until it has followed its "
+            f"commands for {COMPLIANCE_HOLD_S} s; check its drive, its localisation and that "
+            "it runs this planner's commands"))
+
+    @staticmethod
+    def _still_noncompliant(tr: Vehicle, r: StateReport, p: InputProblem | None
+                            ) -> InputProblem | None:
+        if p is not None:
+            tr.noncompliant = p
+            return p
+        if tr.noncompliant is not None and r.stamp_s < tr.noncompliant_until:
+            return tr.noncompliant  # not yet long enough compliant again
+        tr.noncompliant = None
         return None
 
     def _apply_pose(self, tr: Vehicle, r: StateReport) -> InputProblem | None:
@@ -355,7 +420,9 @@ class FleetTracker:
                     # Under the command protocol it has followed its last command since (or
                     # stopped at its expiry): hold it there, as a fixed obstacle.
                     stale.append(a)
-                    pred = self._predict(tr, now_s, anywhere=True)
+                    # not along its command: it does not follow it
+                    own = tr.bad is not None and tr.bad.kind == "non_compliant"
+                    pred = None if own else self._predict(tr, now_s, anywhere=True)
                     cell = tr.cell if pred is None else pred[1]
                     why = (f"bad input: {tr.bad}" if tr.bad is not None
                            else f"state {age:.2f} s old (> {stale_after_s} s)")

@@ -43,6 +43,12 @@ class Vehicle:
     jump_cells: set = field(default_factory=set)  # cells the jumping reports came from
     duplicate_until: float = -math.inf  # stamp until which its reports are refused
     ghost_cells: frozenset = frozenset()  # obstacle cells besides its own, while duplicate
+    # -- compliance (FleetTracker._compliance)
+    off_plan: int | None = None  # the command being judged, and how far off it was at worst
+    max_off: float = 0.0
+    strikes: int = 0  # commands in a row it was off
+    noncompliant: InputProblem | None = None  # why it is non-compliant, while it is
+    noncompliant_until: float = -math.inf
     # -- coordination (detours, standoffs, maneuvers; see .coordination)
     still_steps: int = 0  # steps in a row it had a task and did not move
     aside: bool = False  # moved off its goal to let another pass; on its way back
