@@ -155,7 +155,10 @@ def _scale(results: Path) -> list[str]:
          "(`solvers/frontier.py`), the rest by HiGHS, so every cycle is the monolithic "
          "optimum ('optimal' counts the cycles proven so). Peak RSS is the benchmark "
          "process's, which only grows (sizes run in ascending order; the route database "
-         "keeps one shortest-path tree per destination). "
+         "keeps one shortest-path tree per destination). Rows without a mark are the "
+         "paper's model alone (one path per AGV, no coordination rules); '+ rules' rows run "
+         "the coordination rules as the planner node does by default (detours, standoffs, "
+         "maneuvers: more candidates per AGV, so more binaries and a longer build). "
          f"Wall time {s['wall_s']:.0f} s.", "",
          scale_mod.table(s), ""]
     goals = scale_mod.targets(s)
@@ -252,6 +255,42 @@ def _block_plants(results: Path) -> list[str]:
     return L
 
 
+def _transport_orders(results: Path) -> list[str]:
+    """Section "Transport orders" from transport_orders.json
+    (benchmarks/transport_orders.py)."""
+    f = results / "transport_orders.json"
+    if not f.exists():
+        return []
+    d = json.loads(f.read_text())
+    reasons = ", ".join(f"{k} {v}" for k, v in sorted(d["failed_by_reason"].items())) or "-"
+    L = ["## Transport orders (issue 16)", "",
+         f"{d['orders']} random station-to-station orders submitted at once to the planner's "
+         f"task desk (`control/task_desk.py`) on a generated warehouse with {d['agvs']} AGVs, "
+         "in the simulator (the desk is stepped every cycle as the planner node steps it; "
+         "assignment by least travel time, legs one station at a time, detours and the "
+         "coordination rules on). Some orders are made to fail (a station on a node no lane "
+         "reaches: as the pickup they fail after the unreachable timeout, as the drop at "
+         "once) and some are cancelled at random times. 'wrong' counts done orders whose AGV "
+         "an independent trace of its cells does not show at the pickup and then at the "
+         "drop while it held the order.", "",
+         "| orders | answered | accepted | done | failed | cancelled | lost | open at end | "
+         "wrong | orders/h | 50 % / 90 % / 100 % done by (s) | collisions | assignment "
+         "round ms p50 / max |",
+         "|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|---|--:|---|"]
+    by = d["done_by_s"]
+    L.append(f"| {d['orders']} | {d['answered']} | {d['accepted']} | {d['done']} | "
+             f"{d['failed']} | {d['cancelled']} | {d['lost']} | {d['open_at_end']} | "
+             f"{d.get('done_without_visiting_its_stations_in_order', '-')} | "
+             f"{d['orders_per_h']:.0f} | {by['50%']:.0f} / {by['90%']:.0f} / "
+             f"{by['100%']:.0f} | {d['collisions']} | {d['round_ms_p50']:.1f} / "
+             f"{d['round_ms_max']:.1f} |")
+    L += ["", f"Failed by reason: {reasons}. Simulated {d['simulated_s']:.0f} s, "
+          f"{d['wall_s']:.0f} s wall.", "",
+          f"- command: `.venv/bin/python {d.get('command', 'benchmarks/transport_orders.py')}`",
+          ""]
+    return L
+
+
 def _plane_rule_cost(wr: dict, before_json: Path) -> list[str]:
     """The working rates before / after the plane rule of issue 14 (same commands)."""
     if not before_json.exists():
@@ -338,6 +377,7 @@ def build(results: Path, figures: Path, md: Path) -> str:
     L += _movingai(results)
     L += _movingai_ros(results)
     L += _block_plants(results)
+    L += _transport_orders(results)
     gifs = sorted(figures.glob("anim_*.gif"))
     if gifs:
         L += ["## Animations (the paper's supplementary movies)", "",

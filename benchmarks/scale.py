@@ -41,6 +41,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from agv_fleet_manager.control.detours import DetourPolicy  # noqa: E402
 from agv_fleet_manager.control.factory import make_controller  # noqa: E402
 from agv_fleet_manager.core import (  # noqa: E402
     AgvSnapshot,
@@ -98,8 +99,9 @@ def row(r: dict) -> str:
 
 
 def run_size(n: int, backends: list[str], cycles: int, seed: int, time_limit_s: float,
-             cfg: PlanningConfig):
-    """One warehouse of ``n`` AGVs, every backend on it: one record per backend."""
+             cfg: PlanningConfig, detours: bool = False):
+    """One warehouse of ``n`` AGVs, every backend on it: one record per backend
+    (``detours``: with the coordination rules, the planner node's default)."""
     t0 = time.perf_counter()
     plant = warehouse_for(n)
     cells = CellGraph(plant, cfg.cell_length_m)
@@ -113,7 +115,8 @@ def run_size(n: int, backends: list[str], cycles: int, seed: int, time_limit_s: 
                                     time_limit_s=time_limit_s))
         sim = Simulator(plant, cells, cfg, ctl, starts=starts,
                         tasks=RandomGoals(picks, seed), routes=routes,
-                        deadlock_timeout_s=DEADLOCK_TIMEOUT_S)
+                        deadlock_timeout_s=DEADLOCK_TIMEOUT_S,
+                        detours=DetourPolicy() if detours else None)
         w0 = time.perf_counter()
         res = sim.run(cycles * cfg.period_s)
         wall = time.perf_counter() - w0
@@ -125,7 +128,8 @@ def run_size(n: int, backends: list[str], cycles: int, seed: int, time_limit_s: 
         part = {k: float(np.median([p[k] for p in ctl.parts]) * 1e3)
                 for k in ("build", "solve", "validate")}
         yield {
-            "agvs": n, "backend": name, "plant": plant.name, "cells": cells.num_cells,
+            "agvs": n, "backend": name + (" + rules" if detours else ""), "detours": detours,
+            "plant": plant.name, "cells": cells.num_cells,
             "nodes": plant.graph.number_of_nodes(), "binaries": int(np.mean(ctl.vars)),
             "binaries_max": int(np.max(ctl.vars)), "cycles": len(tot),
             "p50_ms": float(np.median(tot)), "p99_ms": float(np.percentile(tot, 99)),
@@ -321,6 +325,9 @@ def main(argv=None):
     ap.add_argument("--cycles", default="25",
                     help="planning cycles per run: one number, or one per size (comma list)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--detours", action="store_true",
+                    help="with the coordination rules (detours, standoffs, maneuvers), as the "
+                    "planner node runs by default; without: the paper's model alone")
     ap.add_argument("--time-limit", type=float, default=2.5,
                     help="solver time limit per cycle, s (default 2.5, inside T = 3 s)")
     ap.add_argument("--exact-100k", action="store_true",
@@ -373,7 +380,7 @@ def main(argv=None):
     if sizes:
         print(HEAD)
     for n, cyc in zip(sizes, cycles):
-        for rec in run_size(n, backends, cyc, a.seed, a.time_limit, cfg):
+        for rec in run_size(n, backends, cyc, a.seed, a.time_limit, cfg, a.detours):
             data["records"].append(rec)
             print(row(rec), flush=True)
             save()

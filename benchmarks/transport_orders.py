@@ -248,6 +248,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     s, _, _ = run(a.agvs, a.orders, a.stations, a.aisles, a.unreachable, a.cancel, a.seed,
                   a.backend, a.max_time, a.unreachable_timeout, a.active_timeout)
+    s["command"] = " ".join(["benchmarks/transport_orders.py", *(argv or sys.argv[1:])])
     print(json.dumps(s, indent=1))
     if a.out is not None:
         a.out.parent.mkdir(parents=True, exist_ok=True)
