@@ -124,6 +124,22 @@ def command_cell_at(cmd: CommandSpec, t_s: float) -> CellId | None:
     return cell
 
 
+def command_xy_at(cmd: CommandSpec, t_s: float) -> tuple[float, float]:
+    """Where ``cmd``'s timed route puts the AGV at ``t_s`` (m): between two waypoints on the
+    straight line, at the first before it starts, at the last after it ends or expires."""
+    t = min(t_s, cmd.expires_s)
+    wps = cmd.waypoints
+    k = 0
+    while k + 1 < len(wps) and wps[k + 1].stamp_s <= t + EPS_T:
+        k += 1
+    w0 = wps[k]
+    if k + 1 == len(wps):
+        return w0.x, w0.y
+    w1 = wps[k + 1]
+    f = min(max((t - w0.stamp_s) / max(w1.stamp_s - w0.stamp_s, EPS_T), 0.0), 1.0)
+    return w0.x + f * (w1.x - w0.x), w0.y + f * (w1.y - w0.y)
+
+
 def build_commands(plan: Plan, plan_time_s: float, cells: CellGraph, dt_s: float,
                    valid_for_s: float, plan_id: int, frame_id: str = "map"
                    ) -> list[CommandSpec]:

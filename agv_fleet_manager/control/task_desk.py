@@ -161,7 +161,7 @@ class TaskDesk:
         for agv in list(self._legs):
             leg = self._legs[agv]
             v = m.vehicles[m.by_id[agv]]
-            if v.task is not leg.leg and v.task != leg.leg:
+            if v.task != leg.leg:
                 # someone else gave it a task (a host call past the desk): the desk lets go
                 del self._legs[agv]
                 if leg.task_id:

@@ -27,6 +27,7 @@ from .messages import (
     TaskSpec,
     check_state_report,
     command_cell_at,
+    command_xy_at,
 )
 from .vehicle import Vehicle
 
@@ -205,9 +206,8 @@ class FleetTracker:
                 tr.heard_s = max(tr.heard_s, r.stamp_s)
             if problem is None:
                 problem = self._apply_pose(tr, r)
-                if problem is None and r.stamp_s >= tr.stamp_s - EPS_T:
+                if problem is None and r.stamp_s >= tr.stamp_s - EPS_T:  # the newest
                     tr.working = r.status == STATUS_WORKING
-                if problem is None and r.stamp_s >= tr.stamp_s - EPS_T:
                     problem = self._compliance(tr, r)
                 if problem is None and r.status == STATUS_ERROR:
                     problem = InputProblem(
@@ -286,18 +286,7 @@ class FleetTracker:
             if tr.off_plan is not None:
                 tr.strikes = tr.strikes + 1 if tr.max_off > tol else 0
             tr.off_plan, tr.max_off = cmd.plan_id, 0.0
-        t = min(r.stamp_s, cmd.expires_s)
-        wps = cmd.waypoints
-        k = 0
-        while k + 1 < len(wps) and wps[k + 1].stamp_s <= t + EPS_T:
-            k += 1
-        w0 = wps[k]
-        if k + 1 < len(wps):  # between two waypoints: where the timed route is then
-            w1 = wps[k + 1]
-            f = min(max((t - w0.stamp_s) / max(w1.stamp_s - w0.stamp_s, EPS_T), 0.0), 1.0)
-            ex, ey = w0.x + f * (w1.x - w0.x), w0.y + f * (w1.y - w0.y)
-        else:
-            ex, ey = w0.x, w0.y
+        ex, ey = command_xy_at(cmd, r.stamp_s)
         off = math.hypot(r.x - ex, r.y - ey)
         tr.max_off = max(tr.max_off, off)
         strikes = tr.strikes + (1 if tr.max_off > tol else 0)
