@@ -5,6 +5,7 @@ from __future__ import annotations
 import random
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from agv_fleet_manager.core import (
@@ -18,6 +19,7 @@ from agv_fleet_manager.core import (
     load_plant,
     plant_from_dict,
 )
+from agv_fleet_manager.core.conflicts import check_separated
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "config/plants/paper_plant.yaml"
@@ -83,7 +85,9 @@ def random_instance(seed: int, n_agvs: int, cols: int = 3, rows: int = 3, spacin
         if len(agvs) != n_agvs:
             continue
         snap = FleetSnapshot(tuple(agvs))
-        try:
+        try:  # separated, fixed obstacles too (the problem would tolerate those)
+            check_separated(cells, np.array([a.cell for a in agvs]), config.safety_distance_m,
+                            tuple(a.agv_id for a in agvs))
             build_problem(cells, snap, config)
         except UnsafeSnapshotError:
             continue

@@ -31,6 +31,7 @@ from agv_fleet_manager.core import (
     plant_from_dict,
 )
 from agv_fleet_manager.core.clearance import plane_conflicts
+from agv_fleet_manager.core.conflicts import check_separated
 from agv_fleet_manager.core.plant import check_fleet_starts
 from agv_fleet_manager.core.plant_model import Footprint, required_centre_distance
 from agv_fleet_manager.sim.measure import PlaneMeter, corners, gaps, overlapping
@@ -98,7 +99,7 @@ def test_corner_the_old_rule_passes_and_the_plane_rule_refuses():
     r = v.validate(*_hold(cells, CFG, a, b))
     assert not r.ok and r.violations[0].kind == "separation"
     with pytest.raises(UnsafeSnapshotError, match="a0/a1"):
-        build_problem(cells, _hold(cells, CFG, a, b)[0], CFG)
+        check_separated(cells, np.array([a, b]), CFG.safety_distance_m, ("a0", "a1"))
     # In the problem: the follower 2 m before the node, the leader on it. The follower's
     # "advance 2" and the leader's "advance 1" end 1.0 m before / 0.5 m past the node.
     snap = FleetSnapshot((AgvSnapshot("f", tuple(into[-5:]) + out[1:]),

@@ -125,12 +125,37 @@ def test_previous_remainder_used_after_a_good_plan(paper_cells, config):
     assert np.array_equal(second.plan.trajectories, want)
 
 
-def test_unsafe_snapshot_means_emergency_hold(paper_cells, config):
+def test_unsafe_snapshot_holds_only_the_agvs_too_close(paper_cells, config):
+    """Issue 15 item 2: the three AGVs of a too-close queue hold where they are (their
+    closeness tolerated while they hold still); an AGV far from them is planned as usual."""
     pl = OptimisingController(paper_cells, config, get_backend("highs"), None)
-    out = _cycle(paper_cells, config, pl).run_inline(_queue(paper_cells, n=3, gap=1))
-    assert out.plan.backend == "hold" and out.fallback.startswith("emergency hold")
-    assert out.plan.info["emergency"]
-    assert out.validation_ok  # pre-existing closeness tolerated only because all hold
+    loop = RouteDatabase(paper_cells).loop("circumference")
+    close = _queue(paper_cells, n=3, gap=1)
+    far = AgvSnapshot("far", tuple(loop[40:60]))
+    out = _cycle(paper_cells, config, pl).run_inline(
+        FleetSnapshot(close.agvs + (far,)))
+    assert "local hold: q0, q1, q2" in out.fallback, out.fallback
+    assert out.plan.info["emergency"] and out.plan.info["held"] == ("q0", "q1", "q2")
+    traj = out.plan.trajectories
+    assert (traj[:3] == traj[:3, :1]).all()  # the close ones hold
+    assert traj[3, -1] != traj[3, 0]  # the far one drives on
+    assert out.validation_ok  # pre-existing closeness tolerated only because those hold
+
+
+def test_two_fixed_obstacles_close_together_do_not_stop_the_others(paper_cells, config):
+    """Two stale AGVs (fixed obstacles) closer than the safety distance: nobody moves them,
+    so the problem tolerates their closeness and plans the rest."""
+    loop = RouteDatabase(paper_cells).loop("circumference")
+    snap = FleetSnapshot((AgvSnapshot("s0", (loop[0],), active=False),
+                          AgvSnapshot("s1", (loop[1],), active=False),
+                          AgvSnapshot("m", tuple(loop[40:60]))))
+    p = build_problem(paper_cells, snap, config)
+    fixed = {int(p.agv_ptr[0]), int(p.agv_ptr[1])}
+    assert not any(set(map(int, c)) <= fixed for c in p.conflicts)
+    pl = OptimisingController(paper_cells, config, get_backend("highs"), None)
+    out = _cycle(paper_cells, config, pl).run_inline(snap)
+    assert out.fallback == "" and out.validation_ok
+    assert out.plan.trajectories[2, -1] != loop[40]
 
 
 def test_priority_rule_changes_who_goes_first(paper_cells):

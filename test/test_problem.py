@@ -82,11 +82,15 @@ def plane_approach(xy, ca, cb) -> float:
 
 def brute_force_conflicts(problem, config):
     """All pairs of candidates of different AGVs whose centres come closer than the safety
-    distance in the plane at some instant (:func:`plane_approach`), never by the index."""
+    distance in the plane at some instant (:func:`plane_approach`), never by the index.
+    Two fixed AGVs (one hold candidate each) never conflict: nobody can move them."""
     out = set()
     xy = problem.cells.xy
+    n_cand = np.diff(problem.agv_ptr)
     for a, b in itertools.combinations(range(problem.num_variables), 2):
         if problem.cand_agv[a] == problem.cand_agv[b]:
+            continue
+        if n_cand[problem.cand_agv[a]] == 1 and n_cand[problem.cand_agv[b]] == 1:
             continue
         if plane_approach(xy, problem.positions[a], problem.positions[b]) < (
                 config.safety_distance_m - 1e-6):

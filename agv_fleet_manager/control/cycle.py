@@ -196,8 +196,10 @@ class PlanningCycle:
         if tuple(plan.agv_ids) != ids or traj.shape != (len(ids), K + 1):
             return (f"plan is for {list(plan.agv_ids)} with shape {traj.shape}, snapshot has "
                     f"{list(ids)} and {K + 1} steps")
-        emergency = bool(plan.info.get("emergency")) or (traj == traj[:, :1]).all()
-        verdict = self.validator.validate(snapshot, traj, allow_preexisting=emergency)
+        # A closeness already there at the start is tolerated only between two AGVs that
+        # both hold still over the whole plan (a local emergency hold, two fixed obstacles):
+        # the plan does not make it worse. Every other pair is checked in full.
+        verdict = self.validator.validate(snapshot, traj, allow_preexisting=True)
         if not verdict.ok:
             return verdict.summary()
         plan.validation = verdict

@@ -5,14 +5,17 @@ Every cycle: build the problem and solve it with the chosen backend (its backup 
 backend is unavailable or fails). The plan then goes through the cycle
 (:class:`~.cycle.PlanningCycle`), which validates it once and falls back if it must: when
 neither backend finds a feasible assignment the controller raises :class:`~.cycle.NoPlanError`.
-A snapshot whose AGVs are already too close (:class:`UnsafeSnapshotError`) gives an
-emergency hold (everyone stays where it is).
+A snapshot whose AGVs are already too close (:class:`UnsafeSnapshotError`) gives a *local*
+emergency hold: the AGVs of the too-close pairs hold where they are (fixed obstacles, whose
+closeness the problem then tolerates) and the rest of the fleet is planned around them as
+usual; the validator checks that plan with the held pairs' closeness allowed while both hold
+still (issue 15 item 2: an unexpected closeness never stops the whole fleet).
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -41,6 +44,14 @@ class SolveOptions:
             raise ValueError(f"time_limit_s must be > 0, got {self.time_limit_s!r}")
         if self.seed is not None and (not isinstance(self.seed, int) or self.seed < 0):
             raise ValueError(f"seed must be None or an integer >= 0, got {self.seed!r}")
+
+
+def hold_agvs(snapshot: FleetSnapshot, agv_ids: set[str]) -> FleetSnapshot:
+    """``snapshot`` with the AGVs ``agv_ids`` made fixed obstacles where they stand."""
+    return FleetSnapshot(tuple(replace(a, path_ahead=a.path_ahead[:1], active=False, detours=(),
+                                       path_gains=()) if a.agv_id in agv_ids else a
+                               for a in snapshot.agvs),
+                         time_s=snapshot.time_s, cycle=snapshot.cycle)
 
 
 class OptimisingController:
@@ -77,10 +88,20 @@ class OptimisingController:
             NoPlanError: neither the backend nor its backup gave a feasible assignment.
         """
         t0 = time.perf_counter()
-        try:
-            problem = build_problem(self.cells, snapshot, self.config)
-        except UnsafeSnapshotError as exc:
-            return self._emergency_hold(snapshot, str(exc), t0)
+        held: list[str] = []
+        plan_for = snapshot
+        while True:
+            try:
+                problem = build_problem(self.cells, plan_for, self.config)
+                break
+            except UnsafeSnapshotError as exc:
+                close = {a for pair in exc.pairs for a in pair}
+                more = [a for a in plan_for.agvs  # not fixed yet: can move
+                        if a.agv_id in close and a.active and len(a.path_ahead) > 1]
+                if not more:  # cannot happen (fixed pairs are tolerated): hold everyone
+                    return self._emergency_hold(snapshot, str(exc), t0)
+                held += [a.agv_id for a in more]
+                plan_for = hold_agvs(plan_for, {a.agv_id for a in more})
         t_build = time.perf_counter() - t0
         seed = None if self.options.seed is None else (self.options.seed + snapshot.cycle) % 2**32
         result, notes = self._solve(problem, seed)
@@ -93,6 +114,12 @@ class OptimisingController:
         traj = problem.trajectories(result.choice)
         fallback = ("" if result.backend == self.backend.name
                     else f"backup {result.backend}: " + "; ".join(notes))
+        info = {}
+        if held:
+            why = (f"local hold: {', '.join(held)} closer than the safety distance to another "
+                   "AGV at the start of the cycle; they hold, the rest is planned round them")
+            fallback = f"{fallback}; {why}" if fallback else why
+            info = {"emergency": True, "held": tuple(held)}
         advance = (traj[:, 1:] != traj[:, :-1]).sum(axis=1).astype(np.int64)
         return Plan(
             cycle=snapshot.cycle,
@@ -109,7 +136,7 @@ class OptimisingController:
                   "num_conflicts": len(problem.conflicts),
                   "components": int(problem.components.max() + 1) if problem.num_agvs else 0,
                   "horizon_steps": self.config.horizon_steps,
-                  "optimal": result.optimal, "repaired": result.repaired},
+                  "optimal": result.optimal, "repaired": result.repaired, **info},
         )
 
     def _solve(self, problem: RouteProblem, seed: int | None

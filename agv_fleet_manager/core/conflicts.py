@@ -43,12 +43,15 @@ class UnsafeSnapshotError(ValueError):
 
 
 def check_separated(cells: CellGraph, start: np.ndarray, safety_distance_m: float,
-                    agv_ids: tuple[str, ...]) -> None:
+                    agv_ids: tuple[str, ...], fixed: np.ndarray | None = None) -> None:
     """Raise if two AGVs' centres are closer than ``safety_distance_m`` in the plane at
     t = 0 (then holding in place is not safe either).
 
     Args:
         start: ``(n,)`` cell of each AGV.
+        fixed: ``(n,)`` AGVs that only hold (fixed obstacles); two of them close together
+            are tolerated: nobody moves them, and the route problem drops their conflict
+            (:func:`drop_fixed_pairs`).
 
     Raises:
         UnsafeSnapshotError: naming every pair of AGVs that are too close.
@@ -71,6 +74,8 @@ def check_separated(cells: CellGraph, start: np.ndarray, safety_distance_m: floa
     for k in np.flatnonzero(s[1:] == s[:-1]):  # two AGVs on one cell
         i, j = int(order[k]), int(order[k + 1])
         bad.add((min(i, j), max(i, j)))
+    if fixed is not None:
+        bad = {(i, j) for i, j in bad if not (fixed[i] and fixed[j])}
     if bad:
         raise UnsafeSnapshotError(
             [(agv_ids[i], agv_ids[j]) for i, j in sorted(bad)]
@@ -218,6 +223,35 @@ def _cliques(cand, starts, sizes, multi, A) -> tuple[np.ndarray, np.ndarray]:
         np.arange(lens.sum()) - np.repeat(res_ptr[:-1], lens)
     )
     return res_ptr, cand[idx]
+
+
+def drop_fixed_pairs(index: ConflictIndex, cand_agv: np.ndarray, fixed: np.ndarray
+                     ) -> ConflictIndex:
+    """``index`` without the conflicts between two fixed AGVs (each has its one hold
+    candidate, so a conflict between them is a closeness already there at t = 0 that nobody
+    can change): those pairs are dropped, and each clique with two or more fixed members is
+    replaced by the two-member cliques of its other pairs (a clique is only a compact form of
+    its pairwise exclusions)."""
+    fc = fixed[cand_agv]
+    conf = index.conflicts
+    if len(conf):
+        conf = conf[~(fc[conf[:, 0]] & fc[conf[:, 1]])]
+    ptr, members = index.res_ptr, index.res_cand
+    keep, extra = [], []
+    for k in range(len(ptr) - 1):
+        m = members[ptr[k]:ptr[k + 1]]
+        if fc[m].sum() < 2:
+            keep.append(m)
+            continue
+        for a in range(len(m)):
+            for b in range(a + 1, len(m)):
+                if not (fc[m[a]] and fc[m[b]]) and cand_agv[m[a]] != cand_agv[m[b]]:
+                    extra.append(np.array([m[a], m[b]], dtype=np.int64))
+    groups = keep + extra
+    lens = np.array([len(g) for g in groups], dtype=np.int64)
+    res_ptr = np.concatenate([[0], np.cumsum(lens)]).astype(np.int64)
+    res_cand = np.concatenate(groups).astype(np.int64) if groups else np.empty(0, np.int64)
+    return ConflictIndex(conf, res_ptr, res_cand, index.crowded_zones)
 
 
 def conflict_components(num_agvs: int, cand_agv: np.ndarray, conflicts: np.ndarray

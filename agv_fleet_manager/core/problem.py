@@ -43,6 +43,7 @@ from .conflicts import (
     check_separated,
     conflict_components,
     conflict_lists,
+    drop_fixed_pairs,
 )
 from .formulations import IlpData
 from .formulations import ilp as _ilp
@@ -91,8 +92,12 @@ class RouteProblem:
         self.cand_path = cand.cand_path
         self.has_detours = cand.has_detours
         start = self.positions[self.agv_ptr[:-1], 0] if len(self.agv_ids) else np.empty(0, int)
-        check_separated(cells, start, config.safety_distance_m, self.agv_ids)
+        # Fixed: AGVs with only the hold candidate (inactive: obstacles, stale, held)
+        fixed = np.diff(self.agv_ptr) == 1
+        check_separated(cells, start, config.safety_distance_m, self.agv_ids, fixed)
         index = build_conflicts(cells, config, self.positions, self.cand_agv, self.agv_ptr)
+        if fixed.sum() >= 2:
+            index = drop_fixed_pairs(index, self.cand_agv, fixed)
         self.conflicts = index.conflicts
         self.res_ptr = index.res_ptr
         self.res_cand = index.res_cand
