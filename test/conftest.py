@@ -131,6 +131,7 @@ MODULE_LAYERS = {
     "test_task_desk.py": ("sim",),
     "test_task_interface.py": ("dds",),
     "test_report_faults.py": ("unit",),
+    "test_report_cycle.py": ("unit",),
     "test_validator.py": ("unit",),
     "test_vda5050.py": ("unit",),
     "test_vda5050_mqtt.py": ("mqtt",),

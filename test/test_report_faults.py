@@ -8,6 +8,7 @@ from __future__ import annotations
 from agv_fleet_manager.control.factory import make_controller
 from agv_fleet_manager.control.fleet import FleetManager
 from agv_fleet_manager.control.messages import STATUS_MOVING, StateReport, TaskSpec
+from agv_fleet_manager.control.report_checks import COMPLIANCE_HOLD_S
 
 
 def _manager(paper_plant, paper_cells, config):
@@ -116,8 +117,11 @@ def test_an_agv_that_stands_while_told_to_move_is_non_compliant_the_others_not(
     assert all(p is None for p in others), [p for p in others if p][:3]
     kinds = [k for _, k in flagged]
     first = kinds.index("non_compliant")
-    assert first <= 2 * int(config.period_s) and all(k == "non_compliant"
-                                                     for k in kinds[first:])
+    # flagged within two commands; then it stays flagged until it has followed its (hold)
+    # commands for COMPLIANCE_HOLD_S, and is flagged again when it stands once more
+    assert first <= 2 * int(config.period_s)
+    assert all(k == "non_compliant" for k in kinds[first:first + int(COMPLIANCE_HOLD_S)])
+    assert kinds[-1] == "non_compliant"
     p = fm.tracker.tracks[lazy.agv_id].bad
     assert p.kind == "non_compliant" and "non-compliant" in p.detail
     snap = fm.cycle_snapshot(t, 99, 2.0).snapshot

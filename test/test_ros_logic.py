@@ -339,10 +339,14 @@ def test_a_lagging_agv_is_predicted_along_its_last_command(tracker, paper_plant,
     tracker.note_commands([cmd_along(paper_cells, [cells_ahead[4]] * 6, 5.0, plan_id=2)])
     a = next(x for x in tracker.snapshot(6.0, 3, 1.5).snapshot.agvs if x.agv_id == "agv01")
     assert a.cell == cells_ahead[2]
-    # stale (older than stale_after_s): a fixed obstacle where its command has taken it,
-    # which is where it stopped when the command expired (valid 5 s from 3.0)
-    tracker.note_commands([cmd_along(paper_cells, cells_ahead, 3.0)])
-    for now, k in ((7.0, 4), (20.0, 5)):
+    # stale (older than stale_after_s, or 2.5 of its report intervals of 2 s): a fixed
+    # obstacle where its commands have taken it, which is where it stopped when the last
+    # expired (plan 3 goes on from where plan 1 put it at 5.0, valid 3 s: to 8.0)
+    tracker.note_commands([cmd_along(paper_cells, cells_ahead[2:], 5.0, plan_id=3,
+                                     valid=3.0)])
+    res = tracker.snapshot(7.0, 4, stale_after_s=1.0)  # 2 s old: it reports every 2 s
+    assert "agv01" not in res.stale
+    for now, k in ((10.5, 5), (20.0, 5)):
         res = tracker.snapshot(now, 5, stale_after_s=1.0)
         a = next(x for x in res.snapshot.agvs if x.agv_id == "agv01")
         assert not a.active and a.path_ahead == (cells_ahead[k],) and "agv01" in res.stale

@@ -39,6 +39,7 @@ from .cycle import CycleOutcome, PlanningCycle
 from .detours import DetourPolicy
 from .maneuver_rule import ManeuverRule
 from .messages import CommandSpec, InputProblem, StateReport, TaskSpec
+from .regions import keep_clear
 from .tasks import TaskSource
 from .tracking import FleetTracker, SnapshotResult
 from .vehicle import Vehicle
@@ -231,7 +232,8 @@ class FleetManager:
         if self._first_cycle_s is None:
             self._first_cycle_s = now_s
         if self.coordinator is None:
-            return self._ghosts(replace(base, snapshot=self._blocks(base.snapshot)))
+            return self._kept_clear(self._ghosts(replace(base, snapshot=self._blocks(
+                base.snapshot))))
         with self.tracker.lock:
             stale = set(base.stale)
             fixed = frozenset(i for i, v in enumerate(self.vehicles)
@@ -242,8 +244,22 @@ class FleetManager:
             keep = fixed | {i for i, v in enumerate(self.vehicles) if v.loop}
         entries = tuple(base.snapshot.agvs[i] if i in keep else a
                         for i, a in enumerate(snap.agvs))
-        return self._ghosts(replace(base, snapshot=self._blocks(
-            FleetSnapshot(entries, time_s=now_s, cycle=cycle))))
+        return self._kept_clear(self._ghosts(replace(base, snapshot=self._blocks(
+            FleetSnapshot(entries, time_s=now_s, cycle=cycle)))))
+
+    def _kept_clear(self, res: SnapshotResult) -> SnapshotResult:
+        """Every path cut before it comes within the safety distance of another AGV's
+        region (:mod:`.regions`: an old state's uncertainty, a non-compliant AGV)."""
+        if not res.regions:
+            return res
+        snap, cut = keep_clear(res.snapshot, res.regions, self.cells,
+                               self.config.safety_distance_m)
+        notes = tuple(f"{a}: kept clear of, {len(c)} cell(s) round it" for a, c in
+                      sorted(res.regions.items()) if len(c) > 2)
+        if cut:
+            notes += (f"{len(cut)} AGV(s) stop short of another's region: "
+                      f"{', '.join(cut[:5])}" + (" ..." if len(cut) > 5 else ""),)
+        return replace(res, snapshot=snap, notes=res.notes + notes)
 
     GHOST = "\u2020"  # ids of obstacle entries for the other places of a duplicate id
 

@@ -71,8 +71,14 @@ PLANNER_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("late_tolerance_s", 0.25, "a plan finished more than this (node clock s) "
               "after its cycle instant is not published: the AGVs have moved on and keep "
               "their previous commands", "float", (0.0, 600.0), read_only=False),
-    ParamSpec("state_sync_timeout_s", 0.5, "at a cycle, wait up to this (wall s) for every "
-              "live AGV's state of that instant", "float", (0.0, 10.0), read_only=False),
+    ParamSpec("state_sync_timeout_s", 0.5, "at a cycle, wait up to this (wall s; at most "
+              "a tenth of period_s) for every live AGV's state of that instant", "float",
+              (0.0, 10.0), read_only=False),
+    ParamSpec("plan_ahead_s", 1.0, "when the clock runs on while the cycle plans (wall "
+              "clock, AGVs reporting on their own), plan for this much after the cycle's "
+              "instant (rounded up to whole time steps), from each AGV's position predicted "
+              "along its command; 0: plan for the instant itself", "float", (0.0, 600.0),
+              read_only=False),
     ParamSpec("agv_ids", [], "AGVs to plan for; empty: the plant file's fleet", "str_list"),
     ParamSpec("require_all_agvs", True, "move nobody until every AGV in agv_ids has reported "
               "once (an AGV never seen could be anywhere)", "bool", read_only=False),
@@ -259,6 +265,7 @@ class PlannerNodeConfig:
     backend_options: tuple[tuple[str, Any], ...] = ()
     split_workers: int = 0
     detours: DetourPolicy | None = DetourPolicy()
+    plan_ahead_s: float = 1.0
 
     def solver_options(self, name: str) -> dict[str, Any]:
         """Keyword options for ``get_backend(name, ...)``: ``backend_options`` (for NAME+split
@@ -296,6 +303,7 @@ def planner_config_from_params(values: Mapping[str, Any],
         off_plant_tolerance_m=p["off_plant_tolerance_m"], command_validity_s=validity,
         late_tolerance_s=p["late_tolerance_s"],
         state_sync_timeout_s=p["state_sync_timeout_s"], agv_ids=ids,
+        plan_ahead_s=p["plan_ahead_s"],
         require_all_agvs=p["require_all_agvs"],
         agv_topic_prefix=p["agv_topic_prefix"].rstrip("/"), frame_id=p["frame_id"],
         zone_radius_m=p["zone_radius_m"], backend_options=options,
@@ -356,6 +364,12 @@ def _check_timing(p: Mapping[str, Any], planning: PlanningConfig) -> float:
             f"parameter 'command_validity_s' = {validity} must lie in [period_s, horizon_s] = "
             f"[{planning.period_s}, {planning.horizon_s}]: a command must last until the next "
             "one and not beyond what was planned"
+        )
+    if p["plan_ahead_s"] > planning.period_s + 1e-9:
+        raise ValueError(
+            f"parameter 'plan_ahead_s' = {p['plan_ahead_s']} exceeds 'period_s' = "
+            f"{planning.period_s}: the AGVs would run out of their commands before the plan "
+            "for them starts; lower plan_ahead_s (1.0 s suits most plants)"
         )
     return validity
 

@@ -10,7 +10,7 @@ import math
 import threading
 import time
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -27,25 +27,17 @@ from .messages import (
     TaskSpec,
     check_state_report,
     command_cell_at,
-    command_xy_at,
 )
+from .regions import trail, uncontrolled_region
+from .report_checks import FUTURE_TOLERANCE_S, check_stamp, judge_compliance, judge_duplicate
 from .vehicle import Vehicle
 
-#: a state stamped more than this plus one period ahead of the host's clock is refused (s;
-#: the period: a simulated clock may advance once per cycle, after the states for it)
-FUTURE_TOLERANCE_S = 0.5
-#: a state stamped more than this behind the host's clock is refused (s)
-PAST_LIMIT_S = 30.0
-#: an AGV whose reports jump impossibly this many times within DUPLICATE_WINDOW_S (s) has a
-#: duplicate id; it counts as one until no report has jumped for DUPLICATE_WINDOW_S
-DUPLICATE_JUMPS = 3
-DUPLICATE_WINDOW_S = 10.0
-#: an AGV farther than this many cells (and at least 0.6 m) from where its command puts it
-COMPLIANCE_TOLERANCE_CELLS = 1.2
-#: ... in COMPLIANCE_STRIKES commands in a row is non-compliant, and stays so this long
-#: (s, report stamps) after it last was
-COMPLIANCE_HOLD_S = 10.0
-COMPLIANCE_STRIKES = 2  # commands in a row
+#: an AGV's state is stale after this many of its own report intervals (at least
+#: stale_after_s); the interval counts up to MAX_INTERVAL_S (s)
+STALE_INTERVALS = 2.5
+#: commands remembered per AGV, to judge a state by the one in force at its stamp
+COMMAND_HISTORY = 4
+MAX_INTERVAL_S = 10.0
 
 
 @dataclass
@@ -57,6 +49,9 @@ class SnapshotResult:
     # (AGV, stamp of the newest state heard or None, task id or '') per expected AGV: what
     # the snapshot was built from, published with the status so a bag replays exactly
     inputs: tuple[tuple[str, float | None, str], ...] = ()
+    # cells the others keep the safety distance from, per AGV: where it may be besides its
+    # entry's cell (an old state's uncertainty, a non-compliant AGV's region; :mod:`.regions`)
+    regions: dict[str, frozenset[int]] = field(default_factory=dict)
 
 
 class FleetTracker:
@@ -196,8 +191,7 @@ class FleetTracker:
         problem = check_state_report(r, topic_agv)
         key = topic_agv or r.agv_id
         if problem is None and now_s is not None and math.isfinite(now_s):
-            problem = self._check_stamp(r, key, now_s,
-                                        FUTURE_TOLERANCE_S + self.config.period_s)
+            problem = check_stamp(r, key, now_s, FUTURE_TOLERANCE_S + self.config.period_s)
         with self._cv:
             tr = self.tracks.get(key)
             if tr is None:
@@ -208,7 +202,7 @@ class FleetTracker:
                 problem = self._apply_pose(tr, r)
                 if problem is None and r.stamp_s >= tr.stamp_s - EPS_T:  # the newest
                     tr.working = r.status == STATUS_WORKING
-                    problem = self._compliance(tr, r)
+                    problem = judge_compliance(tr, r, self.config)
                 if problem is None and r.status == STATUS_ERROR:
                     problem = InputProblem(
                         "agv_error", tr.agv_id, f"it reports STATUS_ERROR at cell {tr.cell} "
@@ -219,102 +213,6 @@ class FleetTracker:
                 tr.bad = problem  # the newest news about it is bad: an obstacle until fixed
             self._cv.notify_all()
             return problem
-
-    @staticmethod
-    def _check_stamp(r: StateReport, agv: str, now_s: float, tolerance_s: float
-                     ) -> InputProblem | None:
-        ahead = r.stamp_s - now_s
-        if ahead > tolerance_s:
-            return InputProblem(
-                "future_stamp", agv, f"header.stamp {r.stamp_s:.3f} s is {ahead:.2f} s in the "
-                f"future of the planner's clock ({now_s:.3f} s; tolerance "
-                f"{tolerance_s:g} s); synchronise the AGV's clock with the planner's "
-                "(NTP/PTP, or both on /clock with use_sim_time)")
-        if -ahead > PAST_LIMIT_S:
-            return InputProblem(
-                "past_stamp", agv, f"header.stamp {r.stamp_s:.3f} s is {-ahead:.1f} s in the "
-                f"past of the planner's clock ({now_s:.3f} s; limit {PAST_LIMIT_S} s): a "
-                "delayed or replayed state, or an unsynchronised clock; synchronise the "
-                "AGV's clock with the planner's")
-        return None
-
-    def _duplicate(self, tr: Vehicle, r: StateReport, c: int) -> InputProblem | None:
-        """Reports that cannot all come from one vehicle: a pose farther from the last one
-        than the AGV can drive in the time between, again and again (two publishers of one
-        id, two vehicles with the same id). Then every report is refused until none has
-        jumped for DUPLICATE_WINDOW_S; the cells they came from are obstacles
-        (:attr:`Vehicle.ghost_cells`)."""
-        last, tr.pose_xy = tr.pose_xy, (r.x, r.y, r.stamp_s)  # the previous report's
-        if tr.cell is None or last is None:
-            return None
-        dt = max(r.stamp_s - last[2], 0.0)
-        reach = 1.5 * self.config.speed_mps * dt + self.config.cell_length_m + 0.5
-        jump = math.hypot(r.x - last[0], r.y - last[1])
-        if jump > reach:
-            tr.jumps = [t for t in tr.jumps if t > r.stamp_s - DUPLICATE_WINDOW_S]
-            tr.jumps.append(r.stamp_s)
-            tr.jump_cells.add(int(c))
-            if len(tr.jumps) >= DUPLICATE_JUMPS:
-                tr.duplicate_until = r.stamp_s + DUPLICATE_WINDOW_S
-        if r.stamp_s < tr.duplicate_until:
-            tr.ghost_cells = frozenset(tr.jump_cells | {int(c)}) - {tr.cell}
-            return InputProblem(
-                "duplicate_id", tr.agv_id,
-                f"duplicate id: reports under {tr.agv_id!r} jump between ({last[0]:.2f}, "
-                f"{last[1]:.2f}) and ({r.x:.2f}, {r.y:.2f}) m, {len(tr.jumps)} times in "
-                f"{DUPLICATE_WINDOW_S} s, farther than it can drive: two publishers or two "
-                "vehicles use this id; give each vehicle its own id. Until no report has "
-                f"jumped for {DUPLICATE_WINDOW_S} s it is an obstacle at cells "
-                f"{sorted(tr.ghost_cells | {tr.cell})}")
-        if tr.ghost_cells:
-            tr.ghost_cells, tr.jump_cells, tr.jumps = frozenset(), set(), []
-        return None
-
-    def _compliance(self, tr: Vehicle, r: StateReport) -> InputProblem | None:
-        """An AGV that does not follow its commands (moving when told to hold, too fast, off
-        its route, not moving) is non-compliant: an uncontrolled obstacle where it reports
-        itself, until it has complied for COMPLIANCE_HOLD_S. Each plan starts where the AGV
-        is, so one command shows little: a command ends with a strike when some report
-        during it was farther than the tolerance (COMPLIANCE_TOLERANCE_CELLS cells, at
-        least 0.6 m) from where it put the AGV at that report's stamp; COMPLIANCE_STRIKES
-        commands in a row, or one report three tolerances off, make it non-compliant."""
-        cmd = tr.command
-        tol = max(0.6, COMPLIANCE_TOLERANCE_CELLS * self.config.cell_length_m)
-        if cmd is None or not cmd.waypoints or r.stamp_s < cmd.waypoints[0].stamp_s - EPS_T:
-            return self._still_noncompliant(tr, r, None)
-        if tr.off_plan != cmd.plan_id:  # the previous command is over: judge it
-            if tr.off_plan is not None:
-                tr.strikes = tr.strikes + 1 if tr.max_off > tol else 0
-            tr.off_plan, tr.max_off = cmd.plan_id, 0.0
-        ex, ey = command_xy_at(cmd, r.stamp_s)
-        off = math.hypot(r.x - ex, r.y - ey)
-        tr.max_off = max(tr.max_off, off)
-        strikes = tr.strikes + (1 if tr.max_off > tol else 0)
-        if strikes < COMPLIANCE_STRIKES and off <= 3 * tol:
-            return self._still_noncompliant(tr, r, None)
-        tr.noncompliant_until = r.stamp_s + COMPLIANCE_HOLD_S
-        how = ("moving while told to hold" if cmd.hold else
-               "not where its commands put it (standing, too slow or too fast, or off its "
-               "route)")
-        return self._still_noncompliant(tr, r, InputProblem(
-            "non_compliant", tr.agv_id,
-            f"non-compliant: at ({r.x:.2f}, {r.y:.2f}) m, {off:.2f} m from where plan "
-            f"{cmd.plan_id} puts it at {r.stamp_s:.2f} s ({ex:.2f}, {ey:.2f}), off by more "
-            f"than {tol:.2f} m in {strikes} command(s) in a row: {how}; planned as an "
-            "uncontrolled obstacle where it reports itself until it has followed its "
-            f"commands for {COMPLIANCE_HOLD_S} s; check its drive, its localisation and that "
-            "it runs this planner's commands"))
-
-    @staticmethod
-    def _still_noncompliant(tr: Vehicle, r: StateReport, p: InputProblem | None
-                            ) -> InputProblem | None:
-        if p is not None:
-            tr.noncompliant = p
-            return p
-        if tr.noncompliant is not None and r.stamp_s < tr.noncompliant_until:
-            return tr.noncompliant  # not yet long enough compliant again
-        tr.noncompliant = None
-        return None
 
     def _apply_pose(self, tr: Vehicle, r: StateReport) -> InputProblem | None:
         c, d = self.cells.nearest_cell(r.x, r.y)
@@ -328,7 +226,7 @@ class FleetTracker:
             )
         if r.stamp_s < tr.stamp_s - EPS_T:
             return None  # out of order (best-effort, several writers): keep the newer one
-        dup = self._duplicate(tr, r, c)
+        dup = judge_duplicate(tr, r, c, self.config)
         if dup is not None:
             return dup
         if tr.path is not None:
@@ -337,7 +235,15 @@ class FleetTracker:
                 tr.index, c = idx, tr.cell_at(idx)
             else:  # left its route: start the task again from where it is
                 tr.path, tr.loop_start = None, None
+        gap = r.stamp_s - tr.stamp_s
+        if EPS_T < gap < math.inf:  # the report rate, to judge staleness by
+            tr.interval_s = gap if tr.interval_s <= 0 else 0.8 * tr.interval_s + 0.2 * gap
         tr.cell, tr.stamp_s, tr.bad = c, r.stamp_s, None
+        then = tr.command_at(r.stamp_s)
+        dt = self.config.dt_s
+        tr.followed = then if then is not None and c in (
+            command_cell_at(then, r.stamp_s), command_cell_at(then, r.stamp_s + dt)) else None
+        tr.idle_seen = then is None
         if tr.task is not None and tr.path is None:
             self._resolve(tr)
         return None
@@ -366,13 +272,20 @@ class FleetTracker:
                 return tr.index + k + (1 if s[k] > 0.5 + 1e-9 else 0)
         return None
 
+    @staticmethod
+    def stale_limit(tr: Vehicle, stale_after_s: float) -> float:
+        """Age (s) beyond which ``tr``'s state is stale: ``stale_after_s``, or
+        STALE_INTERVALS of its own report interval for an AGV that reports more slowly
+        (a 0.2 Hz reporter is not stale between two reports)."""
+        return max(stale_after_s, STALE_INTERVALS * min(tr.interval_s, MAX_INTERVAL_S))
+
     def fresh(self, t_s: float, stale_after_s: float) -> tuple[set[str], set[str]]:
         """(AGVs with a good state stamped at or after ``t_s``, AGVs still expected to report:
         a good state within ``stale_after_s`` before ``t_s``)."""
         with self._cv:
             have = {a for a, tr in self.tracks.items() if tr.stamp_s >= t_s - EPS_T}
             live = {a for a, tr in self.tracks.items()
-                    if tr.stamp_s >= t_s - stale_after_s - EPS_T}
+                    if tr.stamp_s >= t_s - self.stale_limit(tr, stale_after_s) - EPS_T}
             return have, live
 
     def wait_fresh(self, t_s: float, stale_after_s: float, timeout_s: float) -> bool:
@@ -396,6 +309,7 @@ class FleetTracker:
         bad ones are fixed obstacles at their last good cell; never-seen ones are left out
         (and listed as missing)."""
         agvs, stale, missing, notes = [], [], [], []
+        regions: dict[str, frozenset[int]] = {}
         with self._cv:
             for a, tr in self.tracks.items():
                 if tr.cell is None:
@@ -405,7 +319,8 @@ class FleetTracker:
                                                                  else ""))
                     continue
                 age = now_s - tr.stamp_s
-                if tr.bad is not None or age > stale_after_s + EPS_T:
+                limit = self.stale_limit(tr, stale_after_s)
+                if tr.bad is not None or age > limit + EPS_T:
                     # Under the command protocol it has followed its last command since (or
                     # stopped at its expiry): hold it there, as a fixed obstacle.
                     stale.append(a)
@@ -414,7 +329,11 @@ class FleetTracker:
                     pred = None if own else self._predict(tr, now_s, anywhere=True)
                     cell = tr.cell if pred is None else pred[1]
                     why = (f"bad input: {tr.bad}" if tr.bad is not None
-                           else f"state {age:.2f} s old (> {stale_after_s} s)")
+                           else f"state {age:.2f} s old (> {limit:g} s)")
+                    if own:
+                        regions[a] = uncontrolled_region(self.cells, self.config, tr, now_s)
+                    elif pred is not None:
+                        regions[a] = trail(tr, now_s, self.config.dt_s, cell)
                     notes.append(f"{a}: fixed obstacle at cell {cell}"
                                  + (f" (by its plan {tr.command.plan_id})" if pred else "")
                                  + f": {why}")
@@ -430,6 +349,9 @@ class FleetTracker:
                     pred = self._predict(tr, now_s)
                     if pred is not None:
                         index = pred[0]
+                        behind = trail(tr, now_s, self.config.dt_s, pred[1])
+                        if behind:
+                            regions[a] = behind
                         notes.append(f"{a}: state {age:.2f} s old; at cell {pred[1]} by its "
                                      f"plan {tr.command.plan_id}")
                 ahead = []
@@ -443,7 +365,7 @@ class FleetTracker:
                             tr.task.task_id if tr.task is not None else "")
                            for a, tr in self.tracks.items())
         return SnapshotResult(FleetSnapshot(tuple(agvs), time_s=now_s, cycle=cycle),
-                              tuple(stale), tuple(missing), tuple(notes), inputs)
+                              tuple(stale), tuple(missing), tuple(notes), inputs, regions)
 
     def note_commands(self, commands: Iterable[CommandSpec]) -> None:
         """Remember what each AGV was told (to predict where a lagging AGV is)."""
@@ -452,25 +374,37 @@ class FleetTracker:
                 tr = self.tracks.get(c.agv_id)
                 if tr is not None:
                     tr.command = c
+                    tr.commands = (tr.commands + (c,))[-COMMAND_HISTORY:]
 
     def _predict(self, tr: Vehicle, now_s: float, anywhere: bool = False
                  ) -> tuple[int | None, CellId] | None:
         """(path index, cell) of an AGV at ``now_s`` whose last state is older: under the
-        command protocol it follows its last valid command, and stops at its expiry. None
-        when the state does not show it following the command (then it stands where it was
-        seen). ``anywhere``: also when the cell is not ahead on its task path (index None)."""
-        cmd = tr.command
-        if cmd is None or not cmd.waypoints:
+        command protocol it follows its commands (each new one goes on from where the one
+        before put it), and stops at the last one's expiry. None when its state does not
+        show it following the command then in force, or when the last command does not go
+        on from that one (then it stands where it was seen). ``anywhere``: also when the
+        cell is not ahead on its task path (index None)."""
+        cmd, then = tr.command, tr.followed
+        if cmd is None or not cmd.waypoints or (then is None and not tr.idle_seen):
             return None
-        then = command_cell_at(cmd, tr.stamp_s)
-        nxt = command_cell_at(cmd, tr.stamp_s + self.config.dt_s)
-        if tr.cell not in (then, nxt):
-            return None
+        # every command since goes on from where the one before put it (or, after a state
+        # with no command in force, the first starts where it stood)
+        since = then.waypoints[0].stamp_s if then is not None else tr.stamp_s
+        starts = [c.waypoints[0].stamp_s if c.waypoints else -math.inf for c in tr.commands]
+        for k, c in enumerate(tr.commands):
+            t0 = starts[k]
+            if c is then or t0 <= since + EPS_T or any(s <= t0 + EPS_T for s in starts[k + 1:]):
+                continue  # before its state, or replaced before it began
+            was = command_cell_at(then, t0) if then is not None else tr.cell
+            if was != c.waypoints[0].cell:
+                return None
+            then = c
         c_now = command_cell_at(cmd, now_s)
         if c_now is None or c_now == tr.cell:
             return None
         if tr.path is not None:
-            for k in range(1, 2 * (self.config.horizon_steps + 1)):
+            for k in range(1, 2 * (self.config.horizon_steps + 1) + int(
+                    (now_s - tr.stamp_s) / self.config.dt_s)):
                 if tr.cell_at(tr.index + k) == c_now:
                     return tr.index + k, c_now
         return (None, c_now) if anywhere else None

@@ -36,19 +36,26 @@ class Vehicle:
     heard_s: float = -math.inf  # stamp of the newest report of any kind (replay input)
     task_problem: str = ""
     command: CommandSpec | None = None  # the last command sent to it
+    commands: tuple[CommandSpec, ...] = ()  # the last few, oldest first (command_at)
+    followed: CommandSpec | None = None  # the command in force at its newest state, if that
+    # state is where the command put it (else None)
+    idle_seen: bool = False  # no command was in force at its newest state (it stood)
     working: bool = False  # its newest report says STATUS_WORKING (a pick or drop going on)
     pose_xy: tuple[float, float, float] | None = None  # the last in-order report: x, y, stamp
-    # -- duplicate id (reports that jump impossibly; see FleetTracker._duplicate)
+    # -- duplicate id (reports that jump impossibly; see report_checks.judge_duplicate)
     jumps: list = field(default_factory=list)  # stamps of impossible jumps in the window
     jump_cells: set = field(default_factory=set)  # cells the jumping reports came from
     duplicate_until: float = -math.inf  # stamp until which its reports are refused
     ghost_cells: frozenset = frozenset()  # obstacle cells besides its own, while duplicate
-    # -- compliance (FleetTracker._compliance)
+    # -- compliance (report_checks.judge_compliance)
     off_plan: int | None = None  # the command being judged, and how far off it was at worst
     max_off: float = 0.0
     strikes: int = 0  # commands in a row it was off
     noncompliant: InputProblem | None = None  # why it is non-compliant, while it is
     noncompliant_until: float = -math.inf
+    noncompliant_since: float = math.inf  # stamp of the report that made it non-compliant
+    # -- report rate (FleetTracker: staleness scales with it)
+    interval_s: float = 0.0  # running mean of the time between its in-order reports
     # -- coordination (detours, standoffs, maneuvers; see .coordination)
     still_steps: int = 0  # steps in a row it had a task and did not move
     aside: bool = False  # moved off its goal to let another pass; on its way back
@@ -71,6 +78,13 @@ class Vehicle:
     maneuver_home: int = -1  # the cell it heads for once the maneuver is over
     maneuver_parked: bool = False  # was parked at its goal when the maneuver began
     maneuver_arrived: float | None = None  # when it came to rest at its goal in the maneuver
+
+    def command_at(self, t_s: float) -> CommandSpec | None:
+        """The command in force at ``t_s``: the newest sent whose route starts by then."""
+        for c in reversed(self.commands):
+            if c.waypoints and c.waypoints[0].stamp_s <= t_s + 1e-6:
+                return c
+        return None
 
     @property
     def loop(self) -> bool:

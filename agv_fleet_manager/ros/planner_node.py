@@ -4,9 +4,11 @@ Wiring only: the brain is :class:`agv_fleet_manager.control.fleet.FleetManager` 
 progress, coordination, the cycle with its deadline and fallbacks), the same object the
 simulator and bag replay drive. Threads: the executor (``rclpy.spin``, main
 thread) runs subscriptions, the timer and parameter callbacks, all short. The timer only
-hands the cycle's instant to the *cycle thread*, which waits (condition variable, bounded)
-for the AGVs' states of that instant, has the fleet manager plan the cycle (the controller on
-a worker with a deadline), and publishes commands, status and diagnostics.
+hands the cycle's instant to the *cycle thread*, which runs
+:class:`~agv_fleet_manager.control.report_cycle.ReportCycle` (a short bounded wait for the
+AGVs' states of that instant; the plan's instant, ahead of it when the clock runs on; the
+fleet manager's cycle with the controller on a worker with a deadline; the commands) and
+publishes commands, status and diagnostics.
 
 Topics (``/agv`` is ``agv_topic_prefix``): subscribes ``/agv/<id>/state`` (AgvState) and
 ``/tasks`` (Task); publishes ``/agv/<id>/route_command`` (RouteCommand),
@@ -38,8 +40,9 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
 from ..control.factory import make_fleet_manager, planner_controller
-from ..control.messages import InputProblem, build_commands, executed_working_rate
+from ..control.messages import InputProblem, executed_working_rate
 from ..control.optimising import OptimisingController
+from ..control.report_cycle import ReportCycle
 from ..control.task_board import TaskEvent, TaskState, TransitionError
 from ..control.task_desk import TaskDesk
 from ..core.cells import CellGraph
@@ -111,6 +114,7 @@ class PlannerNode(Node):
                                           self._factory(cfg.solver, cfg))
         self.tracker = self.manager.tracker
         self.desk = TaskDesk(self.manager)
+        self.reporter = ReportCycle(self.manager, self.desk)
         self.problems = ProblemLog(self.get_logger())
         self._task_pub_lock = threading.Lock()
         prefix = cfg.agv_topic_prefix
@@ -133,7 +137,6 @@ class PlannerNode(Node):
         self.add_on_set_parameters_callback(self._validate_params)
         self.add_post_set_parameters_callback(self._apply_params)
 
-        self._cycle = 0
         self._overruns = 0
         self._due: float | None = None
         self._wake = threading.Event()
@@ -312,51 +315,35 @@ class PlannerNode(Node):
 
     def _run_cycle(self, t: float) -> None:
         cfg = self.cfg
-        synced = self.tracker.wait_fresh(t, cfg.stale_after_s, cfg.state_sync_timeout_s)
         for p in self._unknown_topics():
             self.problems.add(p)
-        self.desk.step(t, self.desk.unavailable(t, cfg.stale_after_s))
+        res = self.reporter.run(t, cfg, self._now_s)
         self._publish_task_events()
-        self._cycle += 1
-        cycle = self._cycle
-        decision = self.manager.plan_cycle(t, cycle, stale_after_s=cfg.stale_after_s,
-                                           deadline_s=cfg.deadline_s,
-                                           require_all=cfg.require_all_agvs)
-        snap = decision.snapshot
+        cycle, decision, snap = res.cycle, res.decision, res.decision.snapshot
         problems = self.problems.take()
-        notes = list(snap.notes)
-        if not synced:
-            notes.append("some AGV states for this instant did not arrive in time")
+        notes = list(snap.notes) + res.notes
         if self._overruns:
             notes.append(f"{self._overruns} cycle overrun(s) so far")
+        instant = res.instant_s
         if decision.outcome is None:
             self._publish_status(t, cycle, "", 0.0, 0.0, True, "no plan: no AGV has reported "
                                  "a usable state", 0.0, 0, snap.stale,
                                  self._message(0, problems, notes), inputs=snap.inputs,
-                                 instant_s=t)
+                                 instant_s=instant)
             return
         out = decision.outcome
         plan = out.plan
-        late = self._now_s() - t
-        if late > cfg.late_tolerance_s:
-            # The AGVs have moved on since t under their previous commands (still valid for at
-            # least a period): publishing a plan for t would contradict where they are.
-            self.manager.discard()
-            why = (f"plan for t = {t:.3f} s ready {late:.3f} s late (> late_tolerance_s = "
-                   f"{cfg.late_tolerance_s}); not published, the AGVs keep their previous "
-                   "commands")
-            self.get_logger().warning(f"cycle {cycle}: {why}")
+        if res.not_published:
+            self.get_logger().warning(f"cycle {cycle}: {res.not_published}")
             self._publish_status(self._now_s(), cycle, "previous", out.solve_wall_s,
-                                 plan.objective, True, why, 0.0, len(plan.agv_ids), snap.stale,
+                                 plan.objective, True, res.not_published, 0.0,
+                                 len(plan.agv_ids), snap.stale,
                                  self._message(0, problems, notes), problems=problems,
-                                 inputs=snap.inputs, instant_s=t)
+                                 inputs=snap.inputs, instant_s=instant)
             return
         if out.fallback:
             self.get_logger().warning(f"cycle {cycle}: fallback: {out.fallback}")
-        cmds = build_commands(plan, t, self.cells, cfg.planning.dt_s, cfg.command_validity_s,
-                              cycle, cfg.frame_id)
-        self.manager.hand_out(plan, cmds)
-        for c in cmds:
+        for c in res.commands:
             pub = self._cmd_pubs.get(c.agv_id)
             if pub is not None:
                 pub.publish(convert.command_msg(c))
@@ -366,7 +353,8 @@ class PlannerNode(Node):
             plan.objective, out.validation_ok, out.fallback,
             executed_working_rate(plan, snap.snapshot, cfg.planning.execute_steps),
             len(plan.agv_ids), snap.stale, self._message(active, problems, notes),
-            requested=out.requested, problems=problems, inputs=snap.inputs, instant_s=t)
+            requested=out.requested, problems=problems, inputs=snap.inputs,
+            instant_s=instant)
 
     def _message(self, active: int, problems: list[InputProblem], notes: list[str]) -> str:
         parts = [f"{active} active"]

@@ -1,0 +1,120 @@
+"""Regions the others keep clear of (issue 15 items 1 and 4): where an AGV may be besides the
+one cell its snapshot entry gives it.
+
+* **An old state's uncertainty** (:func:`trail`). An AGV whose newest state is older than the
+  plan's instant is planned where its command has taken it by then; had it stopped after
+  that state, it would still be behind. The cells its command passed more than one time step
+  (``trust_s``) after the state's stamp are its trail: the older the state, the longer.
+* **A non-compliant AGV** (:func:`uncontrolled_region`): it does not follow its commands, so
+  it may be anywhere it can drive: the cells within one cell plus what it can drive in the
+  age of its state and the time it has been non-compliant (capped at the horizon's reach) of
+  where it reports itself.
+
+:func:`keep_clear` cuts every other AGV's path (and detours) at the first cell that comes
+within the safety distance of another's region and nearer to it than the cell before: an AGV
+may hold or move away from a region, never towards it. Controllers need nothing new: they
+plan along the cut paths, and the validator checks the plan as ever.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..core.cells import CellGraph, CellId
+from ..core.types import FleetSnapshot, PlanningConfig
+from .messages import EPS_T
+from .vehicle import Vehicle
+
+
+def trail(tr: Vehicle, at_s: float, trust_s: float, cell: CellId) -> frozenset[int]:
+    """Cells of ``tr``'s command with waypoint stamps from ``tr.stamp_s + trust_s`` up to
+    ``at_s`` (exclusive), other than ``cell`` (where it is planned)."""
+    if tr.command is None or at_s - tr.stamp_s <= trust_s + EPS_T:
+        return frozenset()
+    lo = tr.stamp_s + trust_s - EPS_T
+    out = set()
+    for cmd in tr.commands:  # the commands it has followed since, each up to the next
+        nxt = [c.waypoints[0].stamp_s for c in tr.commands if c.waypoints
+               and c.waypoints[0].stamp_s > cmd.waypoints[0].stamp_s + EPS_T]
+        until = min([at_s, *nxt])
+        out.update(int(w.cell) for w in cmd.waypoints if lo <= w.stamp_s < until - EPS_T)
+    return frozenset(out - {cell})
+
+
+def uncontrolled_radius_m(config: PlanningConfig, tr: Vehicle, at_s: float) -> float:
+    """How far (m) from where it reported itself a non-compliant AGV may be at ``at_s``."""
+    t = max(at_s - tr.stamp_s, 0.0)
+    if math.isfinite(tr.noncompliant_since):
+        t += max(at_s - tr.noncompliant_since, 0.0)
+    return config.cell_length_m + config.speed_mps * min(t, config.horizon_s)
+
+
+def uncontrolled_region(cells: CellGraph, config: PlanningConfig, tr: Vehicle, at_s: float
+                        ) -> frozenset[int]:
+    """Cells within :func:`uncontrolled_radius_m` of ``tr``'s last reported position."""
+    x, y = (tr.pose_xy[0], tr.pose_xy[1]) if tr.pose_xy is not None else cells.xy[tr.cell]
+    d = np.hypot(cells.xy[:, 0] - x, cells.xy[:, 1] - y)
+    return frozenset(int(c) for c in np.flatnonzero(d <= uncontrolled_radius_m(config, tr,
+                                                                                at_s)))
+
+
+def keep_clear(snapshot: FleetSnapshot, regions: dict[str, frozenset[int]], cells: CellGraph,
+               safety_m: float) -> tuple[FleetSnapshot, tuple[str, ...]]:
+    """``snapshot`` with each active AGV's paths cut before the first cell that is within
+    ``safety_m`` of another AGV's region and no farther from it than the cell before; and
+    the AGVs whose paths were cut."""
+    owners = [a for a, r in regions.items() if r]
+    if not owners:
+        return snapshot, ()
+    pts, who = [], []
+    for k, a in enumerate(owners):
+        cs = sorted(regions[a])
+        pts.append(cells.xy[cs])
+        who.append(np.full(len(cs), k))
+    tree = cKDTree(np.concatenate(pts))
+    owner_of = np.concatenate(who)
+    reach = safety_m - 1e-6
+    xy = cells.xy
+    out, cut_ids = [], []
+
+    def dist(path, me):
+        """Distance of each cell of ``path`` to the nearest region cell not ``me``'s (inf
+        beyond ``reach``)."""
+        p = xy[list(path)]
+        d = np.full(len(path), math.inf)
+        for i, near in enumerate(tree.query_ball_point(p, reach)):
+            near = [j for j in near if owner_of[j] != me]
+            if near:
+                d[i] = float(np.hypot(*(tree.data[near] - p[i]).T).min())
+        return d
+
+    def cut(path, me):
+        if len(path) < 2:
+            return path
+        d = dist(path, me)
+        for k in range(1, len(path)):
+            if d[k] < math.inf and d[k] <= d[k - 1] + 1e-9:
+                return path[:k]
+        return path
+
+    index = {a: k for k, a in enumerate(owners)}
+    for a in snapshot.agvs:
+        if not a.active or len(a.path_ahead) < 2:
+            out.append(a)
+            continue
+        me = index.get(a.agv_id, -1)
+        path = cut(a.path_ahead, me)
+        detours = tuple(cut(d, me) for d in a.detours)
+        if path == a.path_ahead and detours == a.detours:
+            out.append(a)
+            continue
+        cut_ids.append(a.agv_id)
+        lens = (len(path),) + tuple(len(d) for d in detours)
+        gains = tuple(g[:n] for g, n in zip(a.path_gains, lens))
+        out.append(replace(a, path_ahead=path, detours=detours, path_gains=gains))
+    return FleetSnapshot(tuple(out), time_s=snapshot.time_s, cycle=snapshot.cycle), \
+        tuple(cut_ids)

@@ -1,0 +1,172 @@
+"""One planning cycle from state reports, as the ``planner`` node runs it, without ROS
+(issue 15 item 1: AGVs that report on their own clock, at 0.2 to 50 Hz, each its own).
+
+At the cycle's instant ``due`` (the timer's):
+
+1. Wait for the live AGVs' states of that instant, at most ``state_sync_timeout_s`` and never
+   more than STATE_WAIT_SHARE of the period: a slow reporter never holds the cycle back.
+2. Choose the plan's instant. When the clock has stood still while waiting (a lockstep
+   simulated clock: nothing moves while the planner plans) it is ``due`` itself. Otherwise
+   the AGVs drive on while the planner plans, so the plan is for ``plan_ahead_s`` later,
+   rounded up onto the grid of time steps the commands run on: each AGV is planned from where
+   its command puts it then (the tracker's prediction, with the uncertainty its state's age
+   gives: :mod:`.regions`), and the solver's deadline is cut so that the plan is out before
+   that instant (plus ``late_tolerance_s``).
+3. Plan (:meth:`.fleet.FleetManager.plan_cycle`: the controller with its deadline, the
+   validator, the fallbacks).
+4. A plan ready after its instant + ``late_tolerance_s`` is not handed out (the AGVs keep
+   their commands). Otherwise the commands: for a plan ahead of now, each command starts with
+   the AGV's previous command from the last time step up to the plan's instant (the same
+   motion it is executing), so that a vehicle can take it at once; an AGV not on such a
+   command holds where it is planned from.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+from .fleet import CycleDecision, FleetManager
+from .messages import EPS_T, CommandSpec, WaypointSpec, build_commands, command_cell_at
+from .params import PlannerNodeConfig
+
+#: the most of a period a cycle waits for the states of its instant
+STATE_WAIT_SHARE = 0.1
+#: node-clock seconds kept free between the solver's deadline and the plan's instant
+PUBLISH_MARGIN_S = 0.05
+#: a solve is never given less than this (wall s); a plan that then comes too late is not
+#: handed out, and the AGVs keep their commands
+MIN_DEADLINE_S = 0.05
+
+
+@dataclass
+class CycleResult:
+    """What one cycle decided (the node publishes it)."""
+
+    cycle: int
+    due_s: float  # the timer's instant
+    instant_s: float  # the plan's instant (due_s, or ahead of it)
+    decision: CycleDecision
+    commands: list[CommandSpec] = field(default_factory=list)  # empty: nothing handed out
+    synced: bool = True  # every live AGV's state for due_s arrived within the wait
+    late_s: float = 0.0  # how long after instant_s the plan was ready
+    not_published: str = ""  # why the plan was not handed out
+    notes: list[str] = field(default_factory=list)
+
+
+class ReportCycle:
+    """The cycle of the node (and of any host that feeds reports on a clock).
+
+    Args:
+        manager: the fleet manager the reports go to.
+        desk: the task desk (``step(now, unavailable)``, ``unavailable(now, stale_after)``)
+            or None.
+    """
+
+    def __init__(self, manager: FleetManager, desk=None):
+        self.manager = manager
+        self.desk = desk
+        self.cycle = 0
+        self._origin: float | None = None  # the time-step grid of the commands
+        self._last_instant = -math.inf
+
+    def instant(self, due_s: float, now_s: float, cfg: PlannerNodeConfig) -> float:
+        """The plan's instant for a cycle due at ``due_s`` when the clock reads ``now_s``."""
+        dt = cfg.planning.dt_s
+        if cfg.plan_ahead_s <= 0 or now_s - due_s <= EPS_T:  # the clock stands still
+            self._origin = due_s
+            return due_s
+        want = due_s + cfg.plan_ahead_s
+        if self._origin is None or want - self._origin > 10 * cfg.planning.horizon_s + 1e3:
+            self._origin = want
+        k = math.ceil((want - self._origin) / dt - 0.25)  # up to a quarter step less ahead
+        t = self._origin + k * dt
+        while t <= self._last_instant + EPS_T:
+            t += dt
+        return t
+
+    def run(self, due_s: float, cfg: PlannerNodeConfig, clock: Callable[[], float],
+            wait: bool = True) -> CycleResult:
+        """One cycle due at ``due_s`` (node clock); ``clock()`` reads the node clock.
+        ``wait``: wait (wall time) for the states of ``due_s``; hosts that deliver them
+        before calling say False."""
+        m = self.manager
+        planning = cfg.planning
+        synced = True
+        wait_s = min(cfg.state_sync_timeout_s, STATE_WAIT_SHARE * planning.period_s)
+        if wait:
+            synced = m.tracker.wait_fresh(due_s, cfg.stale_after_s, wait_s)
+        t = self.instant(due_s, clock(), cfg)
+        self._last_instant = t
+        ahead = t > due_s + EPS_T
+        if self.desk is not None:
+            self.desk.step(t, self.desk.unavailable(t, cfg.stale_after_s))
+        self.cycle += 1
+        deadline = cfg.deadline_s
+        if ahead:  # the plan must be out before its instant (+ the tolerance)
+            deadline = max(MIN_DEADLINE_S, min(deadline, t + cfg.late_tolerance_s
+                                               - PUBLISH_MARGIN_S - clock()))
+        decision = m.plan_cycle(t, self.cycle, stale_after_s=cfg.stale_after_s,
+                                deadline_s=deadline, require_all=cfg.require_all_agvs)
+        res = CycleResult(self.cycle, due_s, t, decision, synced=synced)
+        if not synced:
+            res.notes.append("some AGV states for this instant did not arrive within "
+                             f"{wait_s:g} s")
+        if ahead:
+            res.notes.append(f"planned for {t - due_s:.2f} s after the cycle instant, from "
+                             "positions predicted along the AGVs' commands")
+        out = decision.outcome
+        if out is None:
+            return res
+        now = clock()
+        res.late_s = now - t
+        if res.late_s > cfg.late_tolerance_s:
+            m.discard()
+            res.not_published = (
+                f"plan for t = {t:.3f} s ready {res.late_s:.3f} s late (> late_tolerance_s = "
+                f"{cfg.late_tolerance_s}); not published, the AGVs keep their previous "
+                "commands")
+            return res
+        cmds = build_commands(out.plan, t, m.cells, planning.dt_s, cfg.command_validity_s,
+                              self.cycle, cfg.frame_id)
+        cmds = [c for c in cmds if not m.is_ghost(c.agv_id)]
+        if ahead:
+            cmds = self._with_prefix(cmds, now, t, planning.dt_s)
+        m.hand_out(out.plan, cmds)
+        res.commands = cmds
+        return res
+
+    def _with_prefix(self, cmds: list[CommandSpec], now_s: float, t_s: float, dt: float
+                     ) -> list[CommandSpec]:
+        """Each command from the last time step at or before ``now_s`` on: the AGV's
+        previous command up to ``t_s`` where the plan starts it where that command puts it
+        at ``t_s``, else holding at its start."""
+        g0 = self._origin + math.floor((now_s - self._origin) / dt + EPS_T) * dt
+        steps = []
+        g = g0
+        while g < t_s - EPS_T:
+            steps.append(g)
+            g += dt
+        if not steps:
+            return cmds
+        out = []
+        with self.manager.tracker.lock:
+            tracks = self.manager.tracker.tracks
+            for c in cmds:
+                w0 = c.waypoints[0]
+                prev = tracks[c.agv_id].command if c.agv_id in tracks else None
+                follow = (prev is not None and prev.waypoints and prev.expires_s >= t_s - EPS_T
+                          and command_cell_at(prev, t_s) == w0.cell)
+                pre = []
+                for g in steps:
+                    cell = command_cell_at(prev, g) if follow else None
+                    if cell is None:
+                        cell = w0.cell
+                    x, y = self.manager.cells.xy[cell]
+                    pre.append(WaypointSpec(g, float(x), float(y), int(cell)))
+                wps = tuple(pre) + c.waypoints
+                out.append(replace(c, stamp_s=steps[0], waypoints=wps,
+                                   valid_for_s=c.valid_for_s + (t_s - steps[0]),
+                                   hold=all(w.cell == wps[0].cell for w in wps)))
+        return out

@@ -1,0 +1,159 @@
+"""The node's cycle without ROS (control/report_cycle.py; issue 15 items 1 and 2): AGVs that
+report on their own clock, each at its own rate from 0.2 to 50 Hz, are commanded every cycle;
+the plan is for an instant ahead of the cycle's on the commands' time-step grid, so a vehicle
+takes each command without a jump; a lockstep clock (standing still while the planner plans)
+plans for the instant itself. The vehicles are the mock AGV's motion model; safety is checked
+on their true positions, independently of the planner."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import random
+
+import numpy as np
+import pytest
+
+from agv_fleet_manager.control.factory import make_fleet_manager, planner_controller
+from agv_fleet_manager.control.messages import StateReport, TaskSpec
+from agv_fleet_manager.control.params import planner_config_from_params
+from agv_fleet_manager.control.regions import keep_clear
+from agv_fleet_manager.control.report_cycle import ReportCycle
+from agv_fleet_manager.core.routes import RouteDatabase
+from agv_fleet_manager.core.types import AgvSnapshot, FleetSnapshot
+from agv_fleet_manager.ros.mock_vehicle import MockAgv
+
+from .conftest import PAPER
+
+
+def _setup(paper_plant, paper_cells, **params):
+    ids = [f.agv_id for f in paper_plant.fleet]
+    cfg = planner_config_from_params({"plant_file": str(PAPER), "solver": "greedy", **params},
+                                     paper_plant.params, ids)
+    routes = RouteDatabase(paper_cells)
+    fm = make_fleet_manager(cfg, paper_plant, paper_cells, routes,
+                            planner_controller("greedy", cfg, paper_plant, paper_cells))
+    for f in paper_plant.fleet:
+        assert fm.set_task(TaskSpec(f"t-{f.agv_id}", f.agv_id, route=f.route)) is None
+    agvs = {f.agv_id: MockAgv(f.agv_id, paper_cells, paper_cells.node_cell[f.start],
+                              paper_plant.params.speed_mps) for f in paper_plant.fleet}
+    return cfg, fm, ReportCycle(fm), agvs
+
+
+def _drive(paper_plant, paper_cells, rates, cycles=12, solve_s=0.3, seed=0):
+    """Simulated time: each AGV reports at 0, then at its rate (10 % jitter, random phase);
+    a cycle every
+    period, whose plan is ready ``solve_s`` after its instant and delivered then."""
+    cfg, fm, rc, agvs = _setup(paper_plant, paper_cells)
+    rng = random.Random(seed)
+    ids = list(agvs)
+    period = {a: 1.0 / rates[k % len(rates)] for k, a in enumerate(ids)}
+    due_at = dict.fromkeys(ids, 0.0)  # each reports at 0, then from a random phase
+    phase = {a: rng.uniform(0.0, period[a]) for a in ids}
+    step, T = 0.02, cfg.planning.period_s
+    out = {"results": [], "refused": [], "jumps": 0, "min_d": math.inf, "commanded": []}
+    safety = cfg.planning.safety_distance_m
+    pending = []
+    t = 0.0
+    for k in range(int(cycles * T / step)):
+        t = round(k * step, 6)
+        for a in ids:
+            if t >= due_at[a]:
+                st = agvs[a].update(t)
+                fm.report_state(StateReport(a, t, st.x, st.y, st.speed_mps, st.status),
+                                now_s=t)
+                due_at[a] = (phase.pop(a) if a in phase
+                             else due_at[a] + period[a] * rng.uniform(0.9, 1.1))
+        if t > 0 and abs(t / T - round(t / T)) < 1e-9:
+            res = rc.run(t, cfg, clock=lambda t=t: t + solve_s, wait=False)
+            out["results"].append(res)
+            pending.append((t + solve_s, res.commands))
+        for when, cmds in [p for p in pending if p[0] <= t + 1e-9]:
+            pending.remove((when, cmds))
+            out["commanded"].append(len(cmds))
+            for c in cmds:
+                v = agvs[c.agv_id]
+                before = v.update(t)
+                ok, why = v.on_command(c, t)
+                if not ok:
+                    out["refused"].append((t, c.agv_id, why))
+                if math.hypot(v.xy[0] - before.x, v.xy[1] - before.y) > 1e-6:
+                    out["jumps"] += 1
+        xy = np.array([agvs[a].update(t).x for a in ids]), np.array(
+            [agvs[a].update(t).y for a in ids])
+        for i, j in itertools.combinations(range(len(ids)), 2):
+            out["min_d"] = min(out["min_d"], math.hypot(xy[0][i] - xy[0][j],
+                                                        xy[1][i] - xy[1][j]))
+    out["moves"] = sum(len(v.moves) for v in agvs.values())
+    out["safety"] = safety
+    out["cfg"] = cfg
+    return out
+
+
+@pytest.mark.parametrize("rates", [(1.0,), (0.2, 1.0, 10.0, 50.0), (0.2,)],
+                         ids=["1Hz", "mixed", "0.2Hz"])
+def test_agvs_reporting_on_their_own_clock_are_commanded_every_cycle(paper_plant, paper_cells,
+                                                                      rates):
+    run = _drive(paper_plant, paper_cells, rates)
+    n = len(paper_plant.fleet)
+    assert all(not r.not_published for r in run["results"]), \
+        [r.not_published for r in run["results"] if r.not_published][:2]
+    assert run["commanded"] and all(c == n for c in run["commanded"]), run["commanded"]
+    assert not run["refused"], run["refused"][:3]
+    assert run["jumps"] == 0  # each command goes on from where the vehicle is
+    assert run["min_d"] >= run["safety"] - 1e-6, run["min_d"]
+    assert run["moves"] > 5 * n  # and the fleet drives (not a hold forever)
+    dt = run["cfg"].planning.dt_s
+    for r in run["results"]:
+        assert r.instant_s > r.due_s and abs(r.instant_s / dt - round(r.instant_s / dt)) < 1e-6
+
+
+def test_old_states_give_regions_the_others_keep_clear_of(paper_plant, paper_cells):
+    """At 0.2 Hz the states are up to 6 s old at the plan's instant: the AGVs have trails
+    (where they would be had they stopped after their state) and fewer moves than at 10 Hz,
+    with the same safety."""
+    slow = _drive(paper_plant, paper_cells, (0.2,))
+    fast = _drive(paper_plant, paper_cells, (10.0,))
+    trails = [r for r in slow["results"] if r.decision.snapshot.regions]
+    assert trails
+    assert not any(r.decision.snapshot.regions for r in fast["results"][2:])
+    assert slow["moves"] <= fast["moves"]
+
+
+def test_a_frozen_clock_plans_for_the_instant_itself(paper_plant, paper_cells):
+    cfg, fm, rc, agvs = _setup(paper_plant, paper_cells)
+    for t in (0.0, 3.0):
+        for a, v in agvs.items():
+            st = v.update(t)
+            fm.report_state(StateReport(a, t, st.x, st.y, st.speed_mps, st.status), now_s=t)
+        res = rc.run(t, cfg, clock=lambda t=t: t, wait=False)
+        assert res.instant_s == t and res.commands
+        K = cfg.planning.horizon_steps
+        assert all(len(c.waypoints) == K + 1 and c.stamp_s == t for c in res.commands)
+        for c in res.commands:
+            assert agvs[c.agv_id].on_command(c, t)[0]
+
+
+def test_a_plan_ready_too_late_is_not_handed_out(paper_plant, paper_cells):
+    cfg, fm, rc, agvs = _setup(paper_plant, paper_cells)
+    for a, v in agvs.items():
+        st = v.update(0.0)
+        fm.report_state(StateReport(a, 0.0, st.x, st.y, st.speed_mps, st.status), now_s=0.0)
+    late = cfg.plan_ahead_s + cfg.late_tolerance_s + 0.5
+    res = rc.run(0.0, cfg, clock=lambda: late, wait=False)
+    assert not res.commands and "late" in res.not_published
+
+
+def test_keep_clear_cuts_paths_towards_a_region_not_away_from_it(paper_cells, config):
+    loop = RouteDatabase(paper_cells).loop("circumference")
+    behind = AgvSnapshot("b", tuple(loop[0:12]))  # drives towards the region
+    ahead = AgvSnapshot("a", tuple(loop[9:21]))  # in the region's reach, drives away
+    owner = AgvSnapshot("o", tuple(loop[30:40]))
+    snap = FleetSnapshot((behind, ahead, owner))
+    region = frozenset({int(loop[8])})
+    out, cut = keep_clear(snap, {"o": region}, paper_cells, config.safety_distance_m)
+    b, a, o = out.agvs
+    xy = paper_cells.xy
+    d = [math.hypot(*(xy[c] - xy[loop[8]])) for c in b.path_ahead]
+    assert cut == ("b",) and all(x >= config.safety_distance_m - 1e-6 for x in d[1:])
+    assert len(b.path_ahead) < 12 and a == ahead and o == owner
