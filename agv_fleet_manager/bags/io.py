@@ -9,6 +9,7 @@ package's ``share/agv_fleet_msgs/msg`` on ``AMENT_PREFIX_PATH``, else the reposi
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -113,8 +114,9 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None,
     """Messages of a bag in time order, deserialised.
 
     Raises:
-        BagError: not a bag, truncated or corrupt, an unknown message type, or a topic in
-            ``require`` missing — with the bag's path and the problem.
+        BagError: not a bag, truncated or corrupt (its data or its metadata.yaml), an
+            unknown message type, or a topic in ``require`` missing — with the bag's path
+            and the problem.
     """
     from rosbags.rosbag2 import Reader
     from rosbags.rosbag2.errors import ReaderError
@@ -129,38 +131,70 @@ def read_bag(path: str | Path, topics: Iterable[str] | None = None,
     except (ReaderError, OSError, ValueError, KeyError) as exc:
         raise BagError(f"{path}: cannot open bag ({exc}); is it a complete rosbag2 bag?") \
             from None
+    except Exception as exc:  # noqa: BLE001 - rosbags meets corrupt metadata or indexes with
+        # whatever its parsing raises (TypeError, struct.error, MemoryError, ...)
+        raise BagError(f"{path}: cannot open bag ({type(exc).__name__}: {exc}); is it a "
+                       "complete rosbag2 bag?") from None
     try:
-        have = {c.topic: c.msgtype for c in reader.connections}
-        missing = [t for t in require if t not in have]
-        if missing:
-            raise BagError(f"{path}: missing topic(s) {missing}; the bag has {sorted(have)}")
-        for c in reader.connections:
-            if c.msgtype not in ts.types:
-                raise BagError(f"{path}: unknown message type {c.msgtype!r} on topic "
-                               f"{c.topic!r}")
-            ours = ts.hash_rihs01(c.msgtype) if c.msgtype.startswith(PACKAGE + "/") else None
-            if ours and str(c.digest).startswith("RIHS01_") and c.digest != ours:
-                raise BagError(
-                    f"{path}: {c.msgtype} on {c.topic!r} was recorded with another definition "
-                    f"of the message than this version's msg_defs (type hash {c.digest} in "
-                    f"the bag, {ours} here); record the bag again with this version "
-                    "(shipped test bags: scripts/make_test_bags.py)")
-        wanted = set(topics) if topics is not None else None
-        conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
-        try:
-            for conn, t, raw in reader.messages(connections=conns):
-                try:
-                    msg = ts.deserialize_cdr(raw, conn.msgtype)
-                except Exception as exc:  # noqa: BLE001 - any decoding failure is a bad bag
-                    raise BagError(f"{path}: message on {conn.topic!r} at {t} ns does not "
-                                   f"decode as {conn.msgtype} ({exc})") from None
-                yield BagMessage(conn.topic, conn.msgtype, t, msg)
-        except (ReaderError, OSError, EOFError) as exc:
-            raise BagError(f"{path}: truncated or corrupt bag ({exc})") from None
-        except Exception as exc:  # noqa: BLE001 - storage plugins raise their own types
-            if isinstance(exc, BagError):
-                raise
-            raise BagError(f"{path}: truncated or corrupt bag ({type(exc).__name__}: {exc})") \
-                from None
-    finally:
+        yield from _messages(path, reader, ts, topics, require)
+    except BaseException:
+        with contextlib.suppress(Exception):  # the first problem is the one to report
+            reader.close()
+        raise
+    try:
         reader.close()
+    except Exception as exc:  # noqa: BLE001 - storage plugins raise their own types
+        raise BagError(f"{path}: cannot close bag ({type(exc).__name__}: {exc}); is its "
+                       "metadata.yaml intact?") from None
+
+
+def _messages(path: Path, reader, ts, topics: Iterable[str] | None,
+              require: Iterable[str]) -> Iterator[BagMessage]:
+    """:func:`read_bag` on an open reader: check the connections, then decode each message."""
+    from rosbags.rosbag2.errors import ReaderError
+
+    try:
+        conns = _connections(path, reader, ts, topics, require)
+    except BagError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a corrupt metadata.yaml: odd field types
+        raise BagError(f"{path}: corrupt bag: its topics cannot be read ({type(exc).__name__}:"
+                       f" {exc})") from None
+    try:
+        for conn, t, raw in reader.messages(connections=conns):
+            try:
+                msg = ts.deserialize_cdr(raw, conn.msgtype)
+            except Exception as exc:  # noqa: BLE001 - any decoding failure is a bad bag
+                raise BagError(f"{path}: message on {conn.topic!r} at {t} ns does not "
+                               f"decode as {conn.msgtype} ({exc})") from None
+            yield BagMessage(conn.topic, conn.msgtype, t, msg)
+    except (ReaderError, OSError, EOFError) as exc:
+        raise BagError(f"{path}: truncated or corrupt bag ({exc})") from None
+    except Exception as exc:  # noqa: BLE001 - storage plugins raise their own types
+        if isinstance(exc, BagError):
+            raise
+        raise BagError(f"{path}: truncated or corrupt bag ({type(exc).__name__}: {exc})") \
+            from None
+
+
+def _connections(path: Path, reader, ts, topics: Iterable[str] | None,
+                 require: Iterable[str]) -> list:
+    """The reader's connections to read (of ``topics``; all when None), checked: every
+    ``require`` topic there, every type known and recorded with this version's definition."""
+    have = {c.topic: c.msgtype for c in reader.connections}
+    missing = [t for t in require if t not in have]
+    if missing:
+        raise BagError(f"{path}: missing topic(s) {missing}; the bag has {sorted(have)}")
+    for c in reader.connections:
+        if c.msgtype not in ts.types:
+            raise BagError(f"{path}: unknown message type {c.msgtype!r} on topic "
+                           f"{c.topic!r}")
+        ours = ts.hash_rihs01(c.msgtype) if c.msgtype.startswith(PACKAGE + "/") else None
+        if ours and str(c.digest).startswith("RIHS01_") and c.digest != ours:
+            raise BagError(
+                f"{path}: {c.msgtype} on {c.topic!r} was recorded with another definition "
+                f"of the message than this version's msg_defs (type hash {c.digest} in "
+                f"the bag, {ours} here); record the bag again with this version "
+                "(shipped test bags: scripts/make_test_bags.py)")
+    wanted = set(topics) if topics is not None else None
+    return [c for c in reader.connections if wanted is None or c.topic in wanted]

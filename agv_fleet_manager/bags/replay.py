@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import math
+import reprlib
 import time
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -80,22 +81,69 @@ def _cmd_key(c):
     return (bool(c.hold), tuple((round(w.stamp_s, 6), int(w.cell)) for w in c.waypoints))
 
 
-def load_inputs(bag: str | Path, plant: str | None = None):
-    """(meta, messages) of a recorded fleet bag; checks it fits ``plant`` (a name or file)."""
-    from ..core.plant import load_plant
-    from ..core.plant_files import find_plant as resolve_plant_file
+def _short(value, n: int = 80) -> str:
+    """``value`` for a message, shortened (a corrupt bag may hold anything)."""
+    r = reprlib.Repr()
+    r.maxstring = r.maxother = n
+    r.maxlevel = 3
+    return r.repr(value)
 
-    msgs = list(read_bag(bag, require=[META_TOPIC, TASK_TOPIC, STATUS_TOPIC]))
+
+def _recorded_meta(bag, msgs) -> dict:
+    """The recorder's JSON object on ``/bag/meta``, its fields' types checked."""
     meta_msgs = [m for m in msgs if m.topic == META_TOPIC]
     try:
         meta = json.loads(meta_msgs[0].data.data)
-    except (IndexError, ValueError) as exc:
-        raise BagError(f"{bag}: {META_TOPIC} does not hold the recorder's JSON ({exc})") \
-            from None
-    recorded = meta.get("plant")
-    plant_path = resolve_plant_file(plant) if plant else Path(meta.get("plant_file", ""))
-    if not plant and not plant_path.exists():
-        plant_path = resolve_plant_file(recorded.removesuffix("_plant"))
+    except (IndexError, ValueError, RecursionError) as exc:
+        raise BagError(f"{bag}: {META_TOPIC} does not hold the recorder's JSON "
+                       f"({type(exc).__name__}: {_short(str(exc), 200)})") from None
+    if not isinstance(meta, dict):
+        raise BagError(f"{bag}: {META_TOPIC} holds {_short(meta)}, not the recorder's JSON "
+                       "object")
+    if not isinstance(meta.get("plant"), str) or not meta["plant"]:
+        raise BagError(f"{bag}: {META_TOPIC}: 'plant' = {_short(meta.get('plant'))} is not "
+                       "the name of the plant it was recorded on")
+    for key, kind in (("plant_file", str), ("planner", dict)):
+        if key in meta and not isinstance(meta[key], kind):
+            raise BagError(f"{bag}: {META_TOPIC}: {key!r} = {_short(meta[key])} is not "
+                           f"{'a string' if kind is str else 'an object'}")
+    prefix = meta.get("planner", {}).get("agv_topic_prefix", "/agv")
+    if not isinstance(prefix, str):
+        raise BagError(f"{bag}: {META_TOPIC}: planner 'agv_topic_prefix' = {_short(prefix)} "
+                       "is not a string")
+    return meta
+
+
+def load_inputs(bag: str | Path, plant: str | None = None):
+    """(meta, plant, plant path, messages) of a recorded fleet bag; checks it fits ``plant``
+    (a name or file; None: the one recorded).
+
+    Raises:
+        BagError: the bag is unusable (unreadable, a recorder's field missing or of the
+            wrong type, recorded on another plant than ``plant``, or its plant is not here).
+        PlantFileError: the plant file (given, or recorded and found) does not load.
+    """
+    from ..core.plant import PlantFileError, load_plant
+    from ..core.plant_files import find_plant as resolve_plant_file
+
+    msgs = list(read_bag(bag, require=[META_TOPIC, TASK_TOPIC, STATUS_TOPIC]))
+    meta = _recorded_meta(bag, msgs)
+    recorded = meta["plant"]
+    if plant:
+        plant_path = resolve_plant_file(plant)
+    else:
+        plant_path = Path(meta.get("plant_file", ""))
+        try:
+            found = bool(meta.get("plant_file")) and plant_path.is_file()
+        except (OSError, ValueError):  # a name too long, or with a NUL byte
+            found = False
+        if not found:  # recorded elsewhere: the shipped plant of that name
+            try:
+                plant_path = resolve_plant_file(recorded.removesuffix("_plant"))
+            except PlantFileError as exc:
+                raise BagError(f"{bag}: recorded on plant {recorded!r} "
+                               f"({_short(meta.get('plant_file', ''))}), which is not here "
+                               f"({exc.problem}); give the plant to replay on") from None
     pl = load_plant(plant_path)
     if pl.name != recorded:
         raise BagError(f"{bag}: recorded on plant {recorded!r}, but replay was given plant "
@@ -140,7 +188,11 @@ class BagInputs:
 
 def parse_bag(bag: str | Path, plant: str | None = None, prefix: str | None = None
               ) -> BagInputs:
-    """Read a fleet bag into :class:`BagInputs` (raises :class:`BagError` when unusable)."""
+    """Read a fleet bag into :class:`BagInputs`.
+
+    Raises:
+        BagError, PlantFileError: see :func:`load_inputs`.
+    """
     from ..control.messages import CommandSpec, StateReport, TaskSpec, WaypointSpec
 
     meta, pl, plant_path, msgs = load_inputs(bag, plant)
@@ -268,15 +320,24 @@ class InputFeed:
 
 
 def recorded_planner(bag, plant):
-    """(bag inputs, planner parameters, planner config, cells) as recorded in ``bag``."""
+    """(bag inputs, planner parameters, planner config, cells) as recorded in ``bag``.
+
+    Raises:
+        BagError: see :func:`load_inputs`; also recorded planner parameters that are refused.
+        PlantFileError: see :func:`load_inputs`.
+    """
     from ..control.params import planner_config_from_params
     from ..core.cells import CellGraph
 
     data = parse_bag(bag, plant)
     params = dict(data.meta.get("planner", {}))
     params["plant_file"] = str(data.plant_path)
-    cfg = planner_config_from_params(params, data.plant.params,
-                                     [f.agv_id for f in data.plant.fleet])
+    try:
+        cfg = planner_config_from_params(params, data.plant.params,
+                                         [f.agv_id for f in data.plant.fleet])
+    except (TypeError, ValueError) as exc:
+        raise BagError(f"{bag}: the planner parameters recorded on {META_TOPIC} are refused: "
+                       f"{exc}") from None
     return data, params, cfg, CellGraph(data.plant, cfg.planning.cell_length_m)
 
 

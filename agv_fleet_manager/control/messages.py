@@ -72,9 +72,12 @@ def check_state_report(r: StateReport, topic_agv: str | None = None) -> InputPro
             return InputProblem("malformed", who, f"{name} = {v!r} is not a finite number; "
                                 "fix the AGV's state publisher")
     if not all(math.isfinite(q) for q in r.quaternion):
-        return InputProblem("malformed", who, f"orientation {r.quaternion!r} is not finite")
+        return InputProblem("malformed", who, f"orientation {r.quaternion!r} is not finite; "
+                            "fix the AGV's state publisher (a unit quaternion)")
     if r.stamp_s < 0:
-        return InputProblem("malformed", who, f"header.stamp = {r.stamp_s} s is negative")
+        return InputProblem("malformed", who, f"header.stamp = {r.stamp_s} s is negative; "
+                            "stamps are times since the clock's epoch (>= 0): fix the AGV's "
+                            "clock or its state publisher")
     if r.speed_mps < 0:
         return InputProblem("malformed", who, f"speed_mps = {r.speed_mps} is negative; "
                             "report the speed magnitude (>= 0)")

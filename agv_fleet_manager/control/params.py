@@ -10,6 +10,7 @@ validates changes with it; offline bag replay rebuilds the recorded planner from
 from __future__ import annotations
 
 import math
+import reprlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -124,12 +125,16 @@ def _get(values: Mapping[str, Any], spec: ParamSpec) -> Any:
         v = spec.default
     where = f"parameter '{spec.name}'"
     if spec.kind == "float":
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise TypeError(f"{where} must be a finite number, got {v!r}")
+        try:
+            ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+        except OverflowError:  # an integer beyond the float range
+            ok = False
+        if not ok:
+            raise TypeError(f"{where} must be a finite number, got {_show(v)}")
         v = float(v)
     elif spec.kind == "int":
         if isinstance(v, bool) or not isinstance(v, int):
-            raise TypeError(f"{where} must be an integer, got {v!r}")
+            raise TypeError(f"{where} must be an integer, got {_show(v)}")
     elif spec.kind == "bool":
         if not isinstance(v, bool):
             raise TypeError(f"{where} must be true or false, got {v!r}")
@@ -145,8 +150,15 @@ def _get(values: Mapping[str, Any], spec: ParamSpec) -> Any:
     if spec.range is not None:
         lo, hi = spec.range
         if not lo <= v <= hi:
-            raise ValueError(f"{where} = {v!r} is out of range [{lo}, {hi}]")
+            raise ValueError(f"{where} = {_show(v)} is out of range [{lo}, {hi}]")
     return v
+
+
+def _show(v: Any) -> str:
+    """``repr(v)``, shortened (an integer of thousands of digits cannot even be printed)."""
+    if isinstance(v, int) and not isinstance(v, bool) and v.bit_length() > 1000:
+        return f"an integer of about {int(v.bit_length() * 0.30103)} digits"
+    return reprlib.repr(v)
 
 
 def read_params(specs: Sequence[ParamSpec], values: Mapping[str, Any]) -> dict[str, Any]:

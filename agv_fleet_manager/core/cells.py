@@ -7,6 +7,7 @@ one cell per time step and moves at most one cell per step.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -220,4 +221,7 @@ class CellGraph:
 
             self._kdtree = cKDTree(self.xy)
         d, i = self._kdtree.query([x, y])
+        if i >= len(self.xy):  # so far off that the tree's squared distance overflows
+            i = int(np.argmin(np.hypot(self.xy[:, 0] - x, self.xy[:, 1] - y)))
+            return i, math.inf
         return int(i), float(d)

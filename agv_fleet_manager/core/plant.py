@@ -9,7 +9,8 @@ and the bad value. The model's names and the MovingAI loader are importable from
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+import reprlib
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -32,18 +33,68 @@ __all__ = ["FleetEntry", "Footprint", "NodeId", "Plant", "PlantFileError", "Plan
            "plant_from_dict"]
 
 
+class _Shown(reprlib.Repr):
+    """Values of a file in messages, shortened: a file may hold huge or deeply nested values
+    (or YAML aliases that repeat one value a billion times), and integers too long for
+    ``str`` (hexadecimal ones in YAML)."""
+
+    def __init__(self):
+        super().__init__()
+        self.maxstring = self.maxother = 80
+        self.maxlong = 40
+        self.maxlist = self.maxtuple = self.maxdict = self.maxset = self.maxfrozenset = 6
+        self.maxlevel = 3
+
+    def repr_int(self, x, level):
+        try:
+            return super().repr_int(x, level)
+        except ValueError:  # over sys.get_int_max_str_digits() digits
+            return f"<an integer of {x.bit_length()} bits>"
+
+
+_show = _Shown().repr
+
+
+def _names(keys: Iterable[Any]) -> str:
+    """Keys of a mapping, sorted, as a list in a message (keys of any types)."""
+    return f"[{', '.join(sorted(_show(k) for k in keys))}]"
+
+
 def _num(source: str, where: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise PlantFileError(source, where, f"expected a number, got {value!r}")
-    if not math.isfinite(value):
-        raise PlantFileError(source, where, f"expected a finite number, got {value!r}")
-    return float(value)
+        raise PlantFileError(source, where, f"expected a number, got {_show(value)}")
+    try:
+        f = float(value)
+    except OverflowError:  # an integer beyond the float range
+        f = math.inf
+    if not math.isfinite(f):
+        raise PlantFileError(source, where, f"expected a finite number, got {_show(value)}")
+    return f
 
 
 def _ident(source: str, where: str, value: Any) -> str:
-    if isinstance(value, bool) or not isinstance(value, (str, int)) or str(value).strip() == "":
-        raise PlantFileError(source, where, f"expected a non-empty id (string), got {value!r}")
-    return str(value)
+    text = ""
+    if not isinstance(value, bool) and isinstance(value, (str, int)):
+        try:
+            text = str(value)
+        except ValueError:  # an integer too long to write out
+            pass
+    if text.strip() == "":
+        raise PlantFileError(source, where, f"expected a non-empty id (string), got "
+                             f"{_show(value)}")
+    return text
+
+
+def _text(source: str, where: str, value: Any, default: str) -> str:
+    """A free-text field (``name``, ``description``): any scalar; empty: ``default``."""
+    if not value:
+        return default
+    if not isinstance(value, (list, Mapping)):
+        try:
+            return str(value)
+        except ValueError:  # an integer too long to write out
+            pass
+    raise PlantFileError(source, where, f"expected text, got {_show(value)}")
 
 
 def _list(source: str, where: str, value: Any, required: bool = True) -> list:
@@ -56,10 +107,11 @@ def _list(source: str, where: str, value: Any, required: bool = True) -> list:
 
 def _mapping(source: str, where: str, value: Any) -> Mapping:
     if not isinstance(value, Mapping):
-        raise PlantFileError(source, where, f"expected a mapping, got {value!r}")
+        raise PlantFileError(source, where, f"expected a mapping, got {_show(value)}")
     return value
 
 
+_LONG_LANE_BUCKETS = 256  # see _check_no_hidden_crossings
 _TOP_KEYS = {"name", "description", "nodes", "lanes", "stations", "routes", "fleet", "params"}
 _PARAM_KEYS = ("speed_mps", "safety_distance_m", "agv_length_m", "agv_width_m")
 _FLEET_KEYS = {"id", "route", "start", "start_offset_m", "agv_length_m", "agv_width_m"}
@@ -75,9 +127,9 @@ def plant_from_dict(data: Any, source: str = "<memory>") -> Plant:
     unknown = set(data) - _TOP_KEYS
     if unknown:
         raise PlantFileError(
-            source, "top level", f"unknown key(s) {sorted(unknown)}; known: {sorted(_TOP_KEYS)}"
+            source, "top level", f"unknown key(s) {_names(unknown)}; known: {sorted(_TOP_KEYS)}"
         )
-    name = str(data.get("name") or Path(source).stem)
+    name = _text(source, "name", data.get("name"), Path(source).stem)
     g = _nodes(source, data.get("nodes"))
     via = _lanes(source, data.get("lanes"), g)
     stations = _stations(source, data.get("stations"), g)
@@ -91,7 +143,7 @@ def plant_from_dict(data: Any, source: str = "<memory>") -> Plant:
         routes=routes,
         fleet=fleet,
         params=params,
-        description=str(data.get("description") or ""),
+        description=_text(source, "description", data.get("description"), ""),
         source=source,
     )
     _check_no_hidden_crossings(plant)
@@ -147,7 +199,7 @@ def _lanes(source: str, items: Any, g: nx.DiGraph) -> dict[tuple[NodeId, NodeId]
         two_way = ln.get("two_way", False)
         if not isinstance(two_way, bool):
             raise PlantFileError(
-                source, f"{where}.two_way", f"expected true/false, got {two_way!r}"
+                source, f"{where}.two_way", f"expected true/false, got {_show(two_way)}"
             )
         offset = _num(source, f"{where}.offset_m", ln.get("offset_m", 0.0))
         if offset and two_way:
@@ -177,7 +229,14 @@ def _offset_lane(source: str, where: str, g: nx.DiGraph, u: NodeId, v: NodeId, o
     """Nodes and lanes of lane ``u -> v`` run ``offset`` m to its right (see :func:`_lanes`)."""
     (ux, uy), (vx, vy) = (g.nodes[u]["x"], g.nodes[u]["y"]), (g.nodes[v]["x"], g.nodes[v]["y"])
     d = math.hypot(vx - ux, vy - uy)
+    if not 1e-9 < d < math.inf:
+        raise PlantFileError(source, f"{where}.offset_m", f"lane {u!r} -> {v!r} has no "
+                             f"direction to offset it from ({u!r} and {v!r} are {d} m apart); "
+                             "move its nodes apart, or drop offset_m")
     nx_, ny_ = (vy - uy) / d * offset, -(vx - ux) / d * offset  # right of u -> v, scaled
+    if not all(math.isfinite(c) for c in (ux + nx_, uy + ny_, vx + nx_, vy + ny_)):
+        raise PlantFileError(source, f"{where}.offset_m", f"{offset} m puts the lane beyond "
+                             "the range of coordinates; give a smaller offset")
     a, b = f"{u}~{v}#1", f"{u}~{v}#2"
     for n in (a, b):
         if n in g:
@@ -277,7 +336,7 @@ def _fleet(source: str, items: Any, routes: Mapping[str, Route]) -> tuple[FleetE
         extra = set(fe) - _FLEET_KEYS
         if extra:
             raise PlantFileError(source, where,
-                                 f"unknown key(s) {sorted(extra)}; known: {sorted(_FLEET_KEYS)}")
+                                 f"unknown key(s) {_names(extra)}; known: {sorted(_FLEET_KEYS)}")
         aid = _ident(source, f"{where}.id", fe.get("id"))
         if aid in seen_agv:
             raise PlantFileError(source, f"{where}.id", f"duplicate AGV id {aid!r}")
@@ -319,7 +378,8 @@ def _params(source: str, section: Any) -> PlantParams:
             kw[key] = val
     extra = set(p) - set(_PARAM_KEYS)
     if extra:
-        raise PlantFileError(source, "params", f"unknown key(s) {sorted(extra)}")
+        raise PlantFileError(source, "params", f"unknown key(s) {_names(extra)}; known: "
+                             f"{list(_PARAM_KEYS)}")
     return PlantParams(**kw)
 
 
@@ -362,32 +422,45 @@ def _check_no_hidden_crossings(plant: Plant) -> None:
     if len(lanes) > 4000:  # grid maps: lanes are axis-aligned unit segments and cannot cross
         return
     pts = [(plant.xy(u), plant.xy(v)) for u, v in lanes]
-    # Bucket lanes by bounding box on a coarse grid to avoid comparing every pair.
-    cell = 10.0
+    # Bucket lanes by bounding box on a coarse grid to avoid comparing every pair. A lane over
+    # more than _LONG_LANE_BUCKETS buckets (far-flung coordinates) is compared with every lane:
+    # walking its buckets could take forever.
+    cell, long_lanes = 10.0, []
     buckets: dict[tuple[int, int], list[int]] = {}
     for k, ((x1, y1), (x2, y2)) in enumerate(pts):
         gx0, gx1 = int(math.floor(min(x1, x2) / cell)), int(math.floor(max(x1, x2) / cell))
         gy0, gy1 = int(math.floor(min(y1, y2) / cell)), int(math.floor(max(y1, y2) / cell))
+        if (gx1 - gx0 + 1) * (gy1 - gy0 + 1) > _LONG_LANE_BUCKETS:
+            long_lanes.append(k)
+            continue
         for gx in range(gx0, gx1 + 1):
             for gy in range(gy0, gy1 + 1):
                 buckets.setdefault((gx, gy), []).append(k)
+
+    def pairs():  # lane indexes (a < b) that may cross: in one bucket, or one of them long
+        for members in buckets.values():  # each in lane order
+            for i in range(len(members)):
+                for j in range(i + 1, len(members)):
+                    yield members[i], members[j]
+        for a in long_lanes:
+            for b in range(len(lanes)):
+                if b != a:
+                    yield min(a, b), max(a, b)
+
     checked: set[tuple[int, int]] = set()
-    for members in buckets.values():
-        for i in range(len(members)):
-            for j in range(i + 1, len(members)):
-                a, b = members[i], members[j]
-                if (a, b) in checked:
-                    continue
-                checked.add((a, b))
-                if set(lanes[a]) & set(lanes[b]):
-                    continue
-                if _segments_cross(*pts[a], *pts[b]):
-                    raise PlantFileError(
-                        plant.source,
-                        "lanes",
-                        f"lanes {lanes[a][0]!r}-{lanes[a][1]!r} and {lanes[b][0]!r}-"
-                        f"{lanes[b][1]!r} cross without a shared node; add an intersection node",
-                    )
+    for a, b in pairs():
+        if (a, b) in checked:
+            continue
+        checked.add((a, b))
+        if set(lanes[a]) & set(lanes[b]):
+            continue
+        if _segments_cross(*pts[a], *pts[b]):
+            raise PlantFileError(
+                plant.source,
+                "lanes",
+                f"lanes {lanes[a][0]!r}-{lanes[a][1]!r} and {lanes[b][0]!r}-"
+                f"{lanes[b][1]!r} cross without a shared node; add an intersection node",
+            )
 
 
 def _check_bodies_fit(plant: Plant) -> None:
@@ -464,16 +537,33 @@ def _size(f: Footprint) -> str:
 
 
 def load_plant(path: str | Path) -> Plant:
-    """Load a plant from a YAML file (``*.yaml``/``*.yml``) or a MovingAI grid map (``*.map``)."""
+    """Load a plant from a YAML file (``*.yaml``/``*.yml``) or a MovingAI grid map (``*.map``).
+
+    Raises:
+        PlantFileError: the file does not exist, is not text, does not parse, or fails
+            validation (naming the file, the field and the bad value).
+        OSError: the file exists but cannot be read (a folder, no permission).
+    """
     path = Path(path)
     if not path.exists():
         raise PlantFileError(str(path), "file", "does not exist")
-    if path.suffix == ".map":
-        return load_movingai_map(path)
+    try:
+        if path.suffix == ".map":
+            return load_movingai_map(path)
+        text = path.read_text()
+    except UnicodeDecodeError as exc:
+        raise PlantFileError(str(path), "file", f"is not a text file ({exc.reason} at byte "
+                             f"{exc.start}); give a plant YAML file or a MovingAI .map") \
+            from None
     import yaml
 
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise PlantFileError(str(path), "YAML", f"cannot parse: {exc}") from None
+    except RecursionError:
+        raise PlantFileError(str(path), "YAML", "cannot parse: nested too deeply") from None
+    except ValueError as exc:  # a scalar YAML resolves but cannot build (2024-13-45, 0x...)
+        raise PlantFileError(str(path), "YAML", f"cannot parse: a value YAML cannot build "
+                             f"({exc}); quote it to make it a string, or fix it") from None
     return plant_from_dict(data, source=str(path))

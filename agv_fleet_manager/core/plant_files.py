@@ -13,6 +13,15 @@ from pathlib import Path
 from .plant_model import PlantFileError
 
 
+def _is(test, p: Path) -> bool:
+    """``test(p)`` (``Path.is_file``, ``Path.is_dir``), false for names the system refuses
+    (too long, a NUL byte) instead of raising."""
+    try:
+        return test(p)
+    except (OSError, ValueError):
+        return False
+
+
 def find_plant(name: str) -> Path:
     """A plant file path, or the name of a shipped plant (``paper`` → paper_plant.yaml).
 
@@ -27,19 +36,29 @@ def find_plant(name: str) -> Path:
         config/plants`` (a pip install).
 
     Raises:
-        PlantFileError: neither an existing file nor a shipped plant name.
+        PlantFileError: empty, a folder, or neither an existing file nor a shipped plant
+            name.
     """
-    p = Path(name)
-    if p.exists():
-        return p
-    stem = name.removesuffix(".yaml")
     roots = [Path(__file__).resolve().parents[2] / "config/plants",
              Path(sys.prefix) / "share/agv_fleet_manager/config/plants"]
+
+    def shipped() -> str:
+        return ", ".join(sorted({f.stem.removesuffix("_plant") for root in roots
+                                 if root.is_dir() for f in root.glob("*.yaml")}))
+
+    if not isinstance(name, str) or not name.strip():
+        raise PlantFileError(repr(name), "file", "no plant file given; give a path or a "
+                             f"shipped plant name ({shipped()})")
+    p = Path(name)
+    if _is(Path.is_dir, p):
+        raise PlantFileError(name, "file", "is a folder, not a plant file; give a plant "
+                             "YAML file or a MovingAI .map in it")
+    if _is(Path.exists, p):
+        return p
+    stem = name.removesuffix(".yaml")
     for root in roots:
         for f in (root / f"{stem}_plant.yaml", root / f"{stem}.yaml"):
-            if f.exists():
+            if _is(Path.is_file, f):
                 return f
-    shipped = sorted({f.stem.removesuffix("_plant") for root in roots if root.is_dir()
-                      for f in root.glob("*.yaml")})
     raise PlantFileError(name, "file", "does not exist and is not a shipped plant name "
-                         f"({', '.join(shipped)})")
+                         f"({shipped()})")
