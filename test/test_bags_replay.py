@@ -183,3 +183,21 @@ def test_record_sqlite3_then_replay(ros_ok, tmp_path):
         assert counts.get(topic, 0) > 0, (topic, counts)
     r = replay(bag)
     assert len(r.cycles) >= 2 and r.all_valid and r.same == len(r.cycles)
+
+
+def test_recording_ends_duration_after_the_first_motion_not_after_plant_time_zero():
+    """`record_demo`'s end without a final report (a killed AGV): the first planner status
+    past the monitor's window, which starts at the first motion command. A planner that had
+    not heard every AGV when the clock started holds them for its first cycles: the window
+    starts later, and the recording must not end before the monitor's report."""
+    from agv_fleet_manager.ros.live_bags import _recording_done
+
+    done = _recording_done(9.0)
+    hold = {"event": "command", "t": 3.0, "hold": True}
+    assert not done({"event": "status", "t": 3.0}) and not done(hold)
+    assert not done({"event": "status", "t": 12.0})  # no motion yet: not the window's end
+    assert not done({"event": "command", "t": 6.0, "hold": False})  # the window: [6, 15]
+    assert not done({"event": "status", "t": 12.0}) and not done({"event": "status", "t": 15.0})
+    assert done({"event": "status", "t": 18.0})
+    assert _recording_done(9.0)({"event": "report", "final": True})
+    assert not _recording_done(9.0)({"event": "report", "final": False})

@@ -83,11 +83,8 @@ def record_demo(bag: str | Path, *, plant: str = "paper", solver: str = "sa",
         on_event = _fault_injector(fleet, env, sim, solver=solver, seed=seed,
                                    kill_agv=kill_agv, kill_agv_at_s=kill_agv_at_s,
                                    restart_planner_at_s=restart_planner_at_s, events=events)
-        report = processes.wait_event(lines, fleet, lambda e: (e.get("event") == "report"
-                                 and e.get("final")) or (e.get("event") == "status"
-                                 and e.get("t", 0) >= duration_s + 3.0), timeout_s,
-                                 "the final report",
-                                 on_event=on_event)
+        report = processes.wait_event(lines, fleet, _recording_done(duration_s), timeout_s,
+                                      "the final report", on_event=on_event)
     finally:
         fleet.stop()
     if report.get("event") != "report":
@@ -96,6 +93,26 @@ def record_demo(bag: str | Path, *, plant: str = "paper", solver: str = "sa",
             "duration_s": duration_s, "wall_s": time.monotonic() - t_wall, "events": events,
             "collisions": report.get("collisions"), "cycles": report.get("cycles"),
             "log_dir": str(logs)}
+
+
+def _recording_done(duration_s: float):
+    """The end of :func:`record_demo`'s run, as a predicate on monitor events: the monitor's
+    final report, or, when it cannot give one (a killed AGV never reports the window's end),
+    the first planner status after the monitor's window: ``duration_s`` from the first motion
+    command (the monitor's own rule). Not from plant time 0: a planner that has not heard
+    every AGV yet when the clock starts holds them all for its first cycles."""
+    first_motion: list[float] = []
+
+    def done(ev: dict) -> bool:
+        kind = ev.get("event")
+        if kind == "report" and ev.get("final"):
+            return True
+        if kind == "command" and not ev.get("hold") and not first_motion:
+            first_motion.append(float(ev["t"]))
+        return (kind == "status" and bool(first_motion)
+                and ev.get("t", 0.0) > first_motion[0] + duration_s + 1e-6)
+
+    return done
 
 
 def _record_inputs(bag: str | Path, plant: str, storage: str, kill_agv: str | None,

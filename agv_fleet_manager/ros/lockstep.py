@@ -14,6 +14,17 @@ commanded, for a second state for that instant (the mock AGVs publish one right 
 command): so no AGV moves on before it has its command, and a lockstep run is the same run
 every time. Which AGVs were commanded is read from the status (:func:`commanded_agvs`), not
 from the commands themselves: that would be one more subscription per AGV.
+
+The clock hearing an AGV does not mean that the planner does: DDS matches each pair of nodes
+on its own, and a pair can take seconds (wall) to match, long after both have matched the
+clock. A planner status that carries its inputs says which AGVs the planner has heard from
+(:func:`planner_unheard`): before the first step the clock waits until such a status names
+every AGV it hears (the planner's start-up status carries no inputs: nothing to wait for);
+while it runs, as long as the newest status says the planner has not heard from AGVs that
+the clock hears (start-up, a planner restart), plant time runs no faster than wall time
+(:meth:`LockstepClock.pace`): the planner holds every AGV until it has heard them all
+(``require_all_agvs``), and at full speed plant time would run on through cycle after cycle
+of holds in the fraction of a second that the matching still takes.
 """
 
 from __future__ import annotations
@@ -48,15 +59,25 @@ class LockstepClock:
         return abs(n - round(n)) < EPS
 
     def startup_missing(self, agv_stamps: Mapping[str, float], status_seen: bool,
-                        clock_subscribers: int) -> list[str]:
-        """What the clock still waits for before the first step."""
+                        clock_subscribers: int, unheard: Sequence[str] = ()) -> list[str]:
+        """What the clock still waits for before the first step. ``unheard``: AGVs the
+        planner's status says it has not heard from (:func:`planner_unheard`; none when its
+        status does not say)."""
         miss = [f"state of {a}" for a in self.cfg.agv_ids if a not in agv_stamps]
         if self.cfg.sync_period_s > 0 and not status_seen:
             miss.append("the planner's status")
+        miss += [f"the planner's first state of {a}" for a in unheard]
         if clock_subscribers < self.cfg.expected_clock_subscribers:
             miss.append(f"/clock subscribers ({clock_subscribers} of "
                         f"{self.cfg.expected_clock_subscribers})")
         return miss
+
+    @staticmethod
+    def pace(t: float, since: tuple[float, float], wall_now: float) -> float:
+        """Wall seconds to wait after instant ``t`` so that plant time runs no faster than
+        wall time from ``since`` = (wall time, plant time) on: while the planner has not heard
+        every AGV (:func:`planner_unheard`)."""
+        return max(0.0, (t - since[1]) - (wall_now - since[0]))
 
     def live(self, t: float, agv_stamps: Mapping[str, float]) -> list[str]:
         """AGVs heard from within ``live_window_s`` before ``t`` (the others are not waited
@@ -97,6 +118,18 @@ def commanded_agvs(agv_count: int, backend: str, input_agvs: Sequence[str],
         return set()
     heard = {a for a, t in zip(input_agvs, input_state_stamps_s) if t >= 0.0}
     return heard if len(heard) == agv_count else None
+
+
+def planner_unheard(input_agvs: Sequence[str], input_state_stamps_s: Sequence[float],
+                    heard: Collection[str]) -> list[str] | None:
+    """The AGVs of ``heard`` (those the clock hears now) that a planner status says the
+    planner has never heard from (stamp < 0: DDS has not matched its reader with their
+    writers yet). None when the status does not say (no inputs: the planner's start-up
+    status)."""
+    if not input_agvs:
+        return None
+    never = {a for a, t in zip(input_agvs, input_state_stamps_s) if t < 0.0}
+    return [a for a in heard if a in never]
 
 
 class PendingAgvs:

@@ -256,12 +256,15 @@ def start_vda_nodes(fleet: Fleet, env: dict, *, plant: str, agv_ids: list[str], 
                     duration_s: float, seed: int, broker, version: str = "2.1",
                     state_period_s: float = 0.1, manufacturer: str = "agv_fleet_manager",
                     planner_params: dict | None = None, monitor_params: dict | None = None,
-                    bridge_params: dict | None = None, emit_states: bool = False) -> Proc:
+                    bridge_params: dict | None = None, emit_states: bool = False,
+                    pick_s: float | None = None, drop_s: float | None = None) -> Proc:
     """The fleet over VDA 5050, all on wall time: the monitor, one mock VDA 5050 vehicle
     process per AGV (user ``vehicle`` of ``broker``, a
     :class:`~agv_fleet_manager.vda5050.broker.MosquittoBroker`), the ``vda5050_bridge``
     (user ``fleet``), the dispatcher and the planner; returns the monitor (as
-    :func:`start_nodes`). Passwords go to the children in ``VDA5050_MQTT_PASSWORD``."""
+    :func:`start_nodes`). Passwords go to the children in ``VDA5050_MQTT_PASSWORD``.
+    ``pick_s`` / ``drop_s``: how long a vehicle's pick / drop takes (``--pick-s`` /
+    ``--drop-s``; None: the mock vehicle's default)."""
     from ..core.plant import load_plant
 
     wall = ros_params(use_sim_time=False, plant_file=plant)
@@ -271,13 +274,16 @@ def start_vda_nodes(fleet: Fleet, env: dict, *, plant: str, agv_ids: list[str], 
                        "agv_ids": agv_ids, **(monitor_params or {})})), env, pipe=True)
     pl = load_plant(plant)
     vehicle_env = {**env, "VDA5050_MQTT_PASSWORD": broker.users["vehicle"]}
+    actions = [arg for flag, v in (("--pick-s", pick_s), ("--drop-s", drop_s))
+               if v is not None for arg in (flag, str(float(v)))]
     for a, (node, x, y, theta) in vda_starts(plant, agv_ids).items():
         fleet.start(f"vda_vehicle_{a}", [
             sys.executable, "-m", "agv_fleet_manager.vda5050.mock_vehicle", "--broker",
             broker.url("vehicle"), "--manufacturer", manufacturer, "--serial", a, "--version",
             version, "--x", str(x), "--y", str(y), "--theta", str(theta), "--map-id", pl.name,
             "--last-node-id", node, "--speed", str(pl.params.speed_mps), "--state-period",
-            str(state_period_s), "--tick", "0.05", "--max-runtime", "86400"], vehicle_env)
+            str(state_period_s), "--tick", "0.05", "--max-runtime", "86400", *actions],
+            vehicle_env)
     fleet.start("vda5050_bridge", ros_env.node_command(
         "vda5050_bridge_node", *params_file_args("vda5050_bridge"), *wall, *ros_params(
             broker_url=broker.url("fleet"), major_version=int(version.split(".")[0]),

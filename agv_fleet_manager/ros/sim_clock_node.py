@@ -5,7 +5,10 @@ and, every ``sync_period_s``, the planner has published that cycle's status: fas
 time when the nodes keep up (optionally capped by ``max_real_time_factor``), never ahead of
 them. This is a simulation device, honest about it: a plant runs on wall time. With
 ``sync_commands`` a cycle also waits until every AGV has its route command: a state after
-it (see :mod:`agv_fleet_manager.ros.lockstep`, the logic). The node itself runs on wall time.
+it (see :mod:`agv_fleet_manager.ros.lockstep`, the logic). While the planner's status says
+it has not heard from AGVs that the clock hears (DDS has not matched them yet: at start-up,
+after a planner restart), plant time runs no faster than wall time. The node itself runs on
+wall time.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from rosgraph_msgs.msg import Clock
 from ..core.plant import load_plant
 from . import _node, convert, qos
 from .config import CLOCK_PARAMS, clock_config_from_params, resolve_plant_file
-from .lockstep import LockstepClock, PendingAgvs, commanded_agvs
+from .lockstep import LockstepClock, PendingAgvs, commanded_agvs, planner_unheard
 
 
 class SimClockNode(Node):
@@ -39,6 +42,7 @@ class SimClockNode(Node):
         self._status_stamp: float | None = None
         self._status_seen = False
         self._commanded: set[str] | None = None  # by the newest status's cycle
+        self._unheard: list[str] = []  # AGVs we hear that the newest status has not heard
         self._at_newest: dict[str, int] = {}  # states seen per AGV at its newest stamp
         self._pending = PendingAgvs()  # wake-up filter
         self._t_states = self._t_status = None  # when this instant's states / status came
@@ -77,7 +81,13 @@ class SimClockNode(Node):
         t = convert.time_to_s(msg.header.stamp)
         with self._cv:
             self._status_seen = True
-            if msg.cycle > 0 and t >= (self._status_stamp or -1e18):
+            newest = msg.cycle > 0 and t >= (self._status_stamp or -1e18)
+            if newest or msg.cycle == 0:  # cycle 0: a planner (re)starting
+                # (its start-up status says nothing of its inputs: [] until its first cycle)
+                self._unheard = planner_unheard(
+                    list(msg.input_agvs), list(msg.input_state_stamps_s),
+                    self.logic.live(self.now_s, self._stamps)) or []
+            if newest:
                 self._status_stamp = t
                 self._t_status = time.monotonic()
                 if self.cfg.sync_commands:
@@ -109,6 +119,14 @@ class SimClockNode(Node):
         self._pub.publish(m)
 
     def _loop(self) -> None:
+        try:
+            self._run()
+        except Exception:
+            if self._stop.is_set() or not self.context.ok():
+                return  # shutting down (SIGTERM): the context went first
+            raise
+
+    def _run(self) -> None:
         log = self.get_logger()
         cfg = self.cfg
         t_end = time.monotonic() + cfg.startup_timeout_s
@@ -116,7 +134,8 @@ class SimClockNode(Node):
             self._publish(self.now_s)
             subs = self.count_subscribers(qos.CLOCK_TOPIC)
             with self._cv:
-                miss = self.logic.startup_missing(self._stamps, self._status_seen, subs)
+                miss = self.logic.startup_missing(self._stamps, self._status_seen, subs,
+                                                  unheard=self._unheard)
                 if not miss:
                     break
                 if time.monotonic() > t_end:
@@ -125,6 +144,7 @@ class SimClockNode(Node):
                 self._cv.wait(0.25)
         log.info(f"lockstep clock from {self.now_s} s in steps of {cfg.step_s} s")
         wall0, plant0 = time.monotonic(), self.now_s
+        paced: tuple[float, float] | None = None  # (wall, plant) since the planner is deaf
         for t in self.logic.times():
             if self._stop.is_set():
                 return
@@ -160,7 +180,31 @@ class SimClockNode(Node):
                 ahead = (t - plant0) / cfg.max_real_time_factor - (time.monotonic() - wall0)
                 if ahead > 0:
                     self._stop.wait(ahead)
+            paced = self._pace_for_planner(t, paced)
         log.info(f"end time {cfg.end_time_s} s reached; the clock stays there")
+
+    def _pace_for_planner(self, t: float, paced: tuple[float, float] | None
+                          ) -> tuple[float, float] | None:
+        """After instant ``t``: while the planner's newest status says it has not heard from
+        AGVs that we hear, wait so that plant time runs no faster than wall time from then on
+        (its readers match theirs on wall time; the planner holds every AGV until it has
+        heard them all). Returns the new pacing start (None: not pacing)."""
+        with self._cv:
+            unheard = list(self._unheard)
+        if not unheard:
+            if paced is not None:
+                self.get_logger().info(f"t = {t:.3f} s: the planner hears every AGV; full "
+                                       "speed again")
+            return None
+        if paced is None:
+            paced = (time.monotonic(), t)
+            more = f" and {len(unheard) - 10} more" if len(unheard) > 10 else ""
+            self.get_logger().warning(
+                f"t = {t:.3f} s: the planner has not heard from {', '.join(unheard[:10])}"
+                f"{more} yet (not matched by DDS yet, or their states do not reach it): "
+                "plant time runs no faster than wall time until it has")
+        self._stop.wait(self.logic.pace(t, paced, time.monotonic()))
+        return paced
 
     def _profile(self, t0: float, due: bool) -> None:
         """Where the lockstep waits (under the lock), logged after 10, 50, then every 100
