@@ -12,11 +12,9 @@ recorded. Safety is the emulator's independent check of the *true* bodies (10 Hz
 simulator's plane measure; it shares nothing with the planner or its validator): no two
 centres closer than the safety distance, no bodies overlapping.
 
-What the node does wrong today (issue 15 "Why") is tested as it should be once fixed, marked
-``xfail(strict=True)``: such a test fails the suite as soon as it passes, so that the mark is
-taken off. The words those tests look for in the status and diagnostics ("future",
-"duplicate", "non-compliant", ...) are this file's guess at the fix's wording: adjust them
-with the fix, not the measured behaviour.
+Each fault the issue names (issue 15 "Why" and item 6) is asserted as the node must handle
+it: what it reports (the words looked for in the status and diagnostics: "future",
+"duplicate", "non-compliant", ...) and that the true bodies stay apart.
 """
 
 from __future__ import annotations
@@ -120,9 +118,64 @@ def observe_then_return(emu: Emulator, agv: str, faults) -> Observation:
         back_on_route(emu, agv)
 
 
+def before_branch(emu: Emulator, agvs, leaves_straight: bool):
+    """(AGV, x, y): the lane cell 2 m before a branch node of one of ``agvs``' routes (one
+    where going straight leaves the route, with ``leaves_straight``), the one farthest from
+    every other body: an AGV put there reaches its choice of way within the window."""
+    plant, cells, routes = paper()
+    poses = emu.ask("truth")["poses"]
+    moves = {}
+    for a, b in cells.directed_moves:
+        moves.setdefault(a, []).append(b)
+    best = None
+    for f in plant.fleet:
+        if f.agv_id not in agvs:
+            continue
+        loop = routes.loop(f.route)
+        for i in range(4, len(loop) - 1):
+            c, nxt = loop[i], loop[i + 1]
+            if len(moves.get(c, ())) < 2:
+                continue
+            (x0, y0), (x1, y1) = cells.xy[loop[i - 1]], cells.xy[c]
+            yaw = math.atan2(y1 - y0, x1 - x0)
+
+            def turn(s, x1=x1, y1=y1, yaw=yaw):
+                d = math.atan2(cells.xy[s, 1] - y1, cells.xy[s, 0] - x1) - yaw
+                return abs(math.atan2(math.sin(d), math.cos(d)))
+
+            if leaves_straight and min(moves[c], key=turn) == nxt:
+                continue
+            x, y = map(float, cells.xy[loop[i - 4]])
+            room = min(math.hypot(x - p[0], y - p[1]) for k, p in poses.items()
+                       if k != f.agv_id)
+            if best is None or room > best[0]:
+                best = (room, f.agv_id, x, y)
+    return best[1:]
+
+
+def own_way_at_a_branch(emu: Emulator, agvs, fault: dict, leaves_straight: bool):
+    """Observe ``fault`` on the AGV of :func:`before_branch`, put there as it begins; then
+    put it back on its route. Returns (the observation, the AGV)."""
+    who = []
+
+    def faults():
+        agv, x, y = before_branch(emu, agvs, leaves_straight)
+        who.append(agv)
+        return {agv: {"jump": [x, y], **fault}}
+
+    try:
+        return emu.observe(faults), who[0]
+    finally:
+        emu.ask("clear")
+        if who:
+            back_on_route(emu, who[0])
+
+
 @pytest.fixture(scope="module")
 def keep_moving(emu):
-    return observe_then_return(emu, "agv07", {"agv07": {"ignore_commands": "move"}})
+    """ignore_commands=move 2 m before a branch where its route turns: it goes straight on."""
+    return own_way_at_a_branch(emu, ("agv05", "agv06", "agv07", "agv08"),
+                               {"ignore_commands": "move"}, True)
 
 
 @pytest.fixture(scope="module")
@@ -132,7 +185,9 @@ def too_fast(emu):
 
 @pytest.fixture(scope="module")
 def off_route(emu):
-    return observe_then_return(emu, "agv01", {"agv01": {"off_route": True}})
+    """off_route 2 m before a branch of its route: it takes the other way there."""
+    return own_way_at_a_branch(emu, ("agv01", "agv02", "agv03", "agv04"),
+                               {"off_route": True}, False)
 
 
 @pytest.fixture(scope="module")
@@ -271,10 +326,6 @@ def test_share_id_is_detected_and_reported(share_id):
     assert named_with(share_id, "agv09", DUPLICATE), share_id.text()[:800]
 
 
-@pytest.mark.xfail(strict=False, reason="issue 15 item 2: once an id is a duplicate, the AGV is "
-                   "held where its command predicts it; the hold can put it up to 2 m behind "
-                   "where it is and a neighbour then comes a few cm inside the safety distance "
-                   "(seen in about half the runs)")
 def test_share_id_keeps_agvs_apart(share_id):
     no_near_miss(share_id)
 
@@ -287,19 +338,13 @@ def test_too_fast_is_flagged_non_compliant(too_fast):
     assert named_with(too_fast, "agv10", NONCOMPLIANT), too_fast.text()[:800]
 
 
-@pytest.mark.xfail(strict=False, reason="issue 15 item 4: a non-compliant AGV is an obstacle "
-                   "at the cell it reports, with no safety region growing with its speed and "
-                   "the time it has been non-compliant: one twice too fast comes inside the "
-                   "safety distance of a neighbour in some runs")
 def test_too_fast_is_kept_clear_of(too_fast):
     no_near_miss(too_fast)
 
 
-# -- what the node does wrong today (issue 15), as it should be -----------------------------
+# -- slow and late reporters, AGVs that go their own way, unexpected closeness ------------
 
 
-@pytest.mark.xfail(strict=True, reason="issue 15 item 1: with one AGV's states 1 s late the "
-                   "cycle waits state_sync_timeout_s for it and the plan is dropped as late")
 def test_delay_s_within_stale_after_does_not_hold_back_the_cycle(delay_short):
     obs = delay_short
     got = obs.commanded()
@@ -307,8 +352,6 @@ def test_delay_s_within_stale_after_does_not_hold_back_the_cycle(delay_short):
         obs.summary()
 
 
-@pytest.mark.xfail(strict=True, reason="issue 15 item 1: AGVs reporting at 1 Hz get no "
-                   "command: every plan is dropped as late")
 def test_slow_reporters_at_1_hz_are_commanded_every_cycle(slow):
     obs = slow
     got = obs.commanded()
@@ -316,24 +359,19 @@ def test_slow_reporters_at_1_hz_are_commanded_every_cycle(slow):
         obs.summary()
 
 
-@pytest.mark.xfail(strict=True, reason="issue 15 item 4: an AGV that drives on along its route "
-                   "against its commands is not flagged while its plans move it the same way, "
-                   "and no safety region grows round it")
 def test_ignore_commands_move_is_flagged_and_kept_clear_of(keep_moving):
-    assert named_with(keep_moving, "agv07", NONCOMPLIANT), keep_moving.text()[:800]
-    no_near_miss(keep_moving)
+    obs, agv = keep_moving
+    assert named_with(obs, agv, NONCOMPLIANT), obs.text()[:800]
+    no_near_miss(obs)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 15 item 4: an AGV off its commanded route is "
-                   "not flagged within the window (each plan restarts from where it reports "
-                   "itself, so the offset per command stays small)")
 def test_off_route_is_flagged_non_compliant(off_route):
-    assert named_with(off_route, "agv01", NONCOMPLIANT), off_route.text()[:800]
-    no_near_miss(off_route)
+    obs, agv = off_route
+    assert named_with(obs, agv, NONCOMPLIANT), obs.text()[:800]
+    assert named_with(obs, agv, r"off its commanded route"), obs.text()[:800]
+    no_near_miss(obs)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 15 item 2: an unexpected closeness holds the "
-                   "whole fleet")
 def test_jump_close_to_another_holds_only_those_involved(close_pair):
     obs = close_pair
     pub = {s["cycle"] for s in obs.published()}
@@ -341,8 +379,6 @@ def test_jump_close_to_another_holds_only_those_involved(close_pair):
     assert moving and min(moving) >= 3, obs.summary()  # of 10: not everyone held
 
 
-@pytest.mark.xfail(strict=True, reason="issue 15 item 2: hold commands put moving AGVs at the "
-                   "cell nearest to their last reported pose, up to half a cell behind it")
 def test_hold_commands_are_never_behind_the_last_reported_position(close_pair, too_fast):
     """Both windows hold the whole fleet today (an unexpected closeness), moving AGVs too."""
     for obs in (close_pair, too_fast):

@@ -50,7 +50,8 @@ def uncontrolled_radius_m(config: PlanningConfig, tr: Vehicle, at_s: float) -> f
     t = max(at_s - tr.stamp_s, 0.0)
     if math.isfinite(tr.noncompliant_since):
         t += max(at_s - tr.noncompliant_since, 0.0)
-    return config.cell_length_m + config.speed_mps * min(t, config.horizon_s)
+    speed = max(config.speed_mps, tr.speed_seen)  # it may drive faster than it should
+    return config.cell_length_m + speed * min(t, config.horizon_s)
 
 
 def uncontrolled_region(cells: CellGraph, config: PlanningConfig, tr: Vehicle, at_s: float

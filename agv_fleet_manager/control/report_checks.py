@@ -30,6 +30,8 @@ COMPLIANCE_TOLERANCE_CELLS = 1.2
 COMPLIANCE_HOLD_S = 10.0
 COMPLIANCE_STRIKES = 2  # commands in a row
 COMPLIANCE_FAR = 2.0  # tolerances
+STILL_M = 0.05  # reports within this (m) of each other stand still
+TOO_FAST = 1.25  # a reported speed above this many times the plant's speed
 
 
 def compliance_tolerance_m(config: PlanningConfig) -> float:
@@ -115,14 +117,22 @@ def judge_compliance(tr: Vehicle, r: StateReport, config: PlanningConfig
     off = math.hypot(r.x - ex, r.y - ey)
     tr.max_off = max(tr.max_off, off)
     strikes = tr.strikes + (1 if tr.max_off > tol else 0)
-    if strikes < COMPLIANCE_STRIKES and off <= COMPLIANCE_FAR * tol:
+    away = _off_route_m(cmd, r.x, r.y)  # from every point of the commanded route
+    told = _told_while_standing(tr, r, cmd)
+    fast = r.speed_mps > TOO_FAST * config.speed_mps + 0.05
+    tr.speed_seen = max(0.9 * tr.speed_seen, r.speed_mps)
+    if (strikes < COMPLIANCE_STRIKES and off <= COMPLIANCE_FAR * tol and away <= tol
+            and told <= tol and not fast):
         return _still_noncompliant(tr, r, None)
     if tr.noncompliant is None:
         tr.noncompliant_since = r.stamp_s
     tr.noncompliant_until = r.stamp_s + COMPLIANCE_HOLD_S
-    how = ("moving while told to hold" if cmd.hold else
-           "not where its commands put it (standing, too slow or too fast, or off its "
-           "route)")
+    how = (f"too fast: {r.speed_mps:.2f} m/s, the plant's speed is {config.speed_mps} m/s"
+           if fast else
+           f"off its commanded route ({away:.2f} m from it)" if away > tol else
+           f"standing while its commands moved it {told:.2f} m" if told > tol else
+           "moving while told to hold" if cmd.hold else
+           "not where its commands put it (standing, too slow or too fast)")
     return _still_noncompliant(tr, r, InputProblem(
         "non_compliant", tr.agv_id,
         f"non-compliant: at ({r.x:.2f}, {r.y:.2f}) m, {off:.2f} m from where plan "
@@ -132,6 +142,33 @@ def judge_compliance(tr: Vehicle, r: StateReport, config: PlanningConfig
         "grows with the time it is non-compliant, until it has followed its commands for "
         f"{COMPLIANCE_HOLD_S} s; check its drive, its localisation and that it runs this "
         "planner's commands"))
+
+
+def _told_while_standing(tr: Vehicle, r: StateReport, cmd) -> float:
+    """How far (m) the commands have moved ``tr`` since its reports last moved (each plan
+    starts a standing AGV where it stands, so no one command shows much)."""
+    last = tr.still_at
+    if last is None or math.hypot(r.x - last[0], r.y - last[1]) > STILL_M:
+        tr.still_at, tr.told_m = (r.x, r.y, r.stamp_s), 0.0
+        return 0.0
+    if r.stamp_s > last[2]:
+        a = command_xy_at(cmd, max(last[2], cmd.waypoints[0].stamp_s))
+        b = command_xy_at(cmd, r.stamp_s)
+        tr.told_m += math.hypot(b[0] - a[0], b[1] - a[1])
+        tr.still_at = (last[0], last[1], r.stamp_s)
+    return tr.told_m
+
+
+def _off_route_m(cmd, x: float, y: float) -> float:
+    """Distance (m) of (x, y) from the polyline of ``cmd``'s waypoints."""
+    wps = cmd.waypoints
+    best = math.hypot(x - wps[0].x, y - wps[0].y)
+    for a, b in zip(wps, wps[1:]):
+        dx, dy = b.x - a.x, b.y - a.y
+        dd = dx * dx + dy * dy
+        f = 0.0 if dd <= 0 else min(max(((x - a.x) * dx + (y - a.y) * dy) / dd, 0.0), 1.0)
+        best = min(best, math.hypot(x - a.x - f * dx, y - a.y - f * dy))
+    return best
 
 
 def _still_noncompliant(tr: Vehicle, r: StateReport, p: InputProblem | None

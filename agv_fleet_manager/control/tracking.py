@@ -310,6 +310,7 @@ class FleetTracker:
         (and listed as missing)."""
         agvs, stale, missing, notes = [], [], [], []
         regions: dict[str, frozenset[int]] = {}
+        lagging = []  # (age, AGV, cell, plan) of those planned where their command puts them
         with self._cv:
             for a, tr in self.tracks.items():
                 if tr.cell is None:
@@ -352,8 +353,7 @@ class FleetTracker:
                         behind = trail(tr, now_s, self.config.dt_s, pred[1])
                         if behind:
                             regions[a] = behind
-                        notes.append(f"{a}: state {age:.2f} s old; at cell {pred[1]} by its "
-                                     f"plan {tr.command.plan_id}")
+                        lagging.append((age, a, pred[1], tr.command.plan_id))
                 ahead = []
                 for k in range(self.lookahead):
                     c = tr.cell_at(index + k)
@@ -364,6 +364,11 @@ class FleetTracker:
             inputs = tuple((a, tr.heard_s if math.isfinite(tr.heard_s) else None,
                             tr.task.task_id if tr.task is not None else "")
                            for a, tr in self.tracks.items())
+        if lagging:  # the normal case when planning ahead: one note, after the others
+            age, a, cell, plan = max(lagging)
+            notes.append(f"{len(lagging)} AGV(s) planned where their commands put them, "
+                         f"from states up to {age:.2f} s old ({a}: at cell {cell} by its "
+                         f"plan {plan})")
         return SnapshotResult(FleetSnapshot(tuple(agvs), time_s=now_s, cycle=cycle),
                               tuple(stale), tuple(missing), tuple(notes), inputs, regions)
 

@@ -54,6 +54,9 @@ class Vehicle:
     noncompliant: InputProblem | None = None  # why it is non-compliant, while it is
     noncompliant_until: float = -math.inf
     noncompliant_since: float = math.inf  # stamp of the report that made it non-compliant
+    still_at: tuple[float, float, float] | None = None  # where its reports stand still: x, y,
+    told_m: float = 0.0  # stamp of the last one; and how far its commands moved it since
+    speed_seen: float = 0.0  # the highest speed it reported lately (decays per report)
     # -- report rate (FleetTracker: staleness scales with it)
     interval_s: float = 0.0  # running mean of the time between its in-order reports
     # -- coordination (detours, standoffs, maneuvers; see .coordination)

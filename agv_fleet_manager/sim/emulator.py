@@ -18,7 +18,8 @@ state is not sent), ``delay_s`` (sent that much after it was measured: the stamp
 than the send time), ``future_s`` (stamped that far ahead), ``freeze`` (nothing sent; it
 still follows its commands), ``bad_pose`` (that pose reported instead of the true one);
 and how it drives: ``ignore_commands`` (``last``: keeps its last command, ``stand``,
-``move``: drives on along the lanes), ``too_fast`` (its commanded cells at that multiple of
+``move``: drives on along the lanes, straightest at each branch from the first, never
+waiting), ``too_fast`` (its commanded cells at that multiple of
 the speed), ``off_route`` (leaves its commanded cells at the first branch). Actions:
 ``jump`` (teleport to ``(x, y)`` or a random free lane cell) and ``share_id`` (a second,
 parked vehicle at ``(x, y)`` or a random free cell publishing under this AGV's id; None
@@ -40,7 +41,7 @@ from scipy.spatial import cKDTree
 
 from ..control.messages import STATUS_HOLDING, STATUS_MOVING, CommandSpec
 from ..core.cells import CellGraph, CellId
-from .emulator_faults import Faults, FreeMover, check_number, update_faults
+from .emulator_faults import Faults, FreeMover, check_number, successors, update_faults
 from .emulator_metrics import Metrics
 
 __all__ = ["Emulator", "EmulatedAgv", "Faults", "FreeMover", "RATE_RANGE_HZ",
@@ -50,6 +51,22 @@ RATE_RANGE_HZ = (0.2, 50.0)
 
 def _cells_after(cmd: CommandSpec | None, now_s: float) -> list[CellId]:
     return [w.cell for w in cmd.waypoints if w.stamp_s > now_s] if cmd else []
+
+
+def _to_first_branch(cells: CellGraph, cell: CellId, path: list[CellId]) -> list[CellId]:
+    """``path`` (the commanded cells after ``cell``) without its waits, up to the first cell
+    with a choice of next move (none when ``cell`` is one)."""
+    succ = successors(cells)
+    out: list[CellId] = []
+    if len(succ.get(cell, ())) > 1:
+        return out
+    for c in path:
+        if c == (out[-1] if out else cell):
+            continue  # it does not wait
+        out.append(c)
+        if len(succ.get(c, ())) > 1:
+            break
+    return out
 
 
 class EmulatedAgv:
@@ -139,6 +156,8 @@ class EmulatedAgv:
         if f.uncontrolled:
             if m is None:
                 path = _cells_after(getattr(v, "cmd", None), now_s)
+                if f.off_route or f.ignore_commands == "move":  # its own way from the
+                    path = _to_first_branch(self.cells, v.cell, path)  # first branch on
                 m = self.mover = FreeMover(self.cells, v.cell, (x, y), yaw, 0.0, now_s,
                                            getattr(v, "target", None), path)
             m.release, m.beyond = False, not f.too_fast
