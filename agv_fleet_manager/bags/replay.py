@@ -415,6 +415,10 @@ def _replay_cycle(manager, desk, feed: InputFeed, task_of, ep: Epoch, cycle: int
     cmds = [c for c in build_commands(out.plan, t, cells, cfg.planning.dt_s,
                                       cfg.command_validity_s, cycle, cfg.frame_id)
             if not manager.is_ghost(c.agv_id)]  # the node publishes none for those either
+    got = {c.agv_id for c in rec or ()}
+    if cycle == max(set(ep.cmds) | set(ep.status)) and got < {c.agv_id for c in cmds}:
+        return ("the bag ends before this cycle's commands were all recorded (the recorder "
+                f"stopped: {len(got)} of {len(cmds)})")
     note, diffs = "", []
     if st is not None and st.backend == "previous":  # the node's late plan
         manager.discard()

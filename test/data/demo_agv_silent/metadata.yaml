@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 33000000000
+    nanoseconds: 36000000000
   files:
   - duration:
-      nanoseconds: 33000000000
-    message_count: 1045
+      nanoseconds: 36000000000
+    message_count: 1076
     path: demo_agv_silent.mcap
     starting_time:
       nanoseconds_since_epoch: 0
-  message_count: 1045
+  message_count: 1076
   relative_file_paths:
   - demo_agv_silent.mcap
   ros_distro: rosbags
@@ -27,7 +27,7 @@ rosbag2_bagfile_information:
       type: std_msgs/msg/String
       type_description_hash: 
         RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18
-  - message_count: 117
+  - message_count: 106
     topic_metadata:
       name: /clock
       offered_qos_profiles: []
@@ -51,7 +51,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/PlannerStatus
       type_description_hash: 
         RIHS01_91de1544f236e0b95f066f87550cd6c273599dc0c8266b93565eb9290f414570
-  - message_count: 84
+  - message_count: 88
     topic_metadata:
       name: /agv/agv01/state
       offered_qos_profiles: []
@@ -59,7 +59,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/AgvState
       type_description_hash: 
         RIHS01_b539973da7d6971fbfa66ed5301649ecbcb448ee624b95e7340ae9f21c76d4b3
-  - message_count: 11
+  - message_count: 12
     topic_metadata:
       name: /agv/agv01/route_command
       offered_qos_profiles: []
@@ -67,7 +67,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/RouteCommand
       type_description_hash: 
         RIHS01_41afbb203391a85e79ee2ba5858f2bfd24a15742d6b7b1375453f37920f3a037
-  - message_count: 84
+  - message_count: 88
     topic_metadata:
       name: /agv/agv02/state
       offered_qos_profiles: []
@@ -75,7 +75,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/AgvState
       type_description_hash: 
         RIHS01_b539973da7d6971fbfa66ed5301649ecbcb448ee624b95e7340ae9f21c76d4b3
-  - message_count: 11
+  - message_count: 12
     topic_metadata:
       name: /agv/agv02/route_command
       offered_qos_profiles: []
@@ -83,7 +83,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/RouteCommand
       type_description_hash: 
         RIHS01_41afbb203391a85e79ee2ba5858f2bfd24a15742d6b7b1375453f37920f3a037
-  - message_count: 83
+  - message_count: 88
     topic_metadata:
       name: /agv/agv03/state
       offered_qos_profiles: []
@@ -91,7 +91,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/AgvState
       type_description_hash: 
         RIHS01_b539973da7d6971fbfa66ed5301649ecbcb448ee624b95e7340ae9f21c76d4b3
-  - message_count: 11
+  - message_count: 12
     topic_metadata:
       name: /agv/agv03/route_command
       offered_qos_profiles: []
@@ -99,7 +99,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/RouteCommand
       type_description_hash: 
         RIHS01_41afbb203391a85e79ee2ba5858f2bfd24a15742d6b7b1375453f37920f3a037
-  - message_count: 83
+  - message_count: 88
     topic_metadata:
       name: /agv/agv04/state
       offered_qos_profiles: []
@@ -107,7 +107,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/AgvState
       type_description_hash: 
         RIHS01_b539973da7d6971fbfa66ed5301649ecbcb448ee624b95e7340ae9f21c76d4b3
-  - message_count: 11
+  - message_count: 12
     topic_metadata:
       name: /agv/agv04/route_command
       offered_qos_profiles: []
@@ -115,7 +115,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/RouteCommand
       type_description_hash: 
         RIHS01_41afbb203391a85e79ee2ba5858f2bfd24a15742d6b7b1375453f37920f3a037
-  - message_count: 84
+  - message_count: 88
     topic_metadata:
       name: /agv/agv05/state
       offered_qos_profiles: []
@@ -123,7 +123,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/AgvState
       type_description_hash: 
         RIHS01_b539973da7d6971fbfa66ed5301649ecbcb448ee624b95e7340ae9f21c76d4b3
-  - message_count: 11
+  - message_count: 12
     topic_metadata:
       name: /agv/agv05/route_command
       offered_qos_profiles: []
@@ -131,7 +131,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/RouteCommand
       type_description_hash: 
         RIHS01_41afbb203391a85e79ee2ba5858f2bfd24a15742d6b7b1375453f37920f3a037
-  - message_count: 83
+  - message_count: 88
     topic_metadata:
       name: /agv/agv06/state
       offered_qos_profiles: []
@@ -139,7 +139,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/AgvState
       type_description_hash: 
         RIHS01_b539973da7d6971fbfa66ed5301649ecbcb448ee624b95e7340ae9f21c76d4b3
-  - message_count: 11
+  - message_count: 12
     topic_metadata:
       name: /agv/agv06/route_command
       offered_qos_profiles: []
@@ -147,7 +147,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/RouteCommand
       type_description_hash: 
         RIHS01_41afbb203391a85e79ee2ba5858f2bfd24a15742d6b7b1375453f37920f3a037
-  - message_count: 84
+  - message_count: 88
     topic_metadata:
       name: /agv/agv07/state
       offered_qos_profiles: []
@@ -155,7 +155,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/AgvState
       type_description_hash: 
         RIHS01_b539973da7d6971fbfa66ed5301649ecbcb448ee624b95e7340ae9f21c76d4b3
-  - message_count: 11
+  - message_count: 12
     topic_metadata:
       name: /agv/agv07/route_command
       offered_qos_profiles: []
@@ -163,7 +163,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/RouteCommand
       type_description_hash: 
         RIHS01_41afbb203391a85e79ee2ba5858f2bfd24a15742d6b7b1375453f37920f3a037
-  - message_count: 84
+  - message_count: 87
     topic_metadata:
       name: /agv/agv08/state
       offered_qos_profiles: []
@@ -179,7 +179,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/RouteCommand
       type_description_hash: 
         RIHS01_41afbb203391a85e79ee2ba5858f2bfd24a15742d6b7b1375453f37920f3a037
-  - message_count: 83
+  - message_count: 87
     topic_metadata:
       name: /agv/agv09/state
       offered_qos_profiles: []
@@ -195,7 +195,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/RouteCommand
       type_description_hash: 
         RIHS01_41afbb203391a85e79ee2ba5858f2bfd24a15742d6b7b1375453f37920f3a037
-  - message_count: 43
+  - message_count: 40
     topic_metadata:
       name: /agv/agv10/state
       offered_qos_profiles: []
