@@ -291,6 +291,69 @@ def _transport_orders(results: Path) -> list[str]:
     return L
 
 
+def _node_load(results: Path) -> list[str]:
+    """Section "The planner node under load" from node_load.json (benchmarks/node_load.py)."""
+    f = results / "node_load.json"
+    if not f.exists():
+        return []
+    meta_f = results / "node_load_meta.json"
+    meta = json.loads(meta_f.read_text()) if meta_f.exists() else {}
+    L = ["## The planner node under load (issue 15)", "",
+         "N emulated AGVs (`agv_emulator` processes, random phases, 10 % jitter) reporting at "
+         "R Hz each, not in step with the planner, over loopback DDS to one real `planner` "
+         "node on wall time; a generated warehouse, one far goal per AGV. *instant*: from the "
+         "cycle's instant to the command's arrival at the AGV (the planner's own "
+         "state-to-command latency: the states it plans from are the newest at that instant, "
+         "and the plan is for `plan_ahead_s` = 1 s later); *used state*: from the stamp of the "
+         "newest state of that AGV the plan was built from to the command's arrival (includes "
+         "the state's age at the instant, up to 1/R). CPU: the planner's process tree during "
+         "the window.", "",
+         "| AGVs x Hz | solver | cycles (published / late / held) | AGVs commanded per "
+         "published cycle | instant p50 / p99 ms | used state p50 / p99 ms | planner CPU | "
+         "RSS MB (peak) | near misses | closest bodies m |",
+         "|---|---|---|---|--:|--:|--:|---|--:|--:|"]
+    for r in json.loads(f.read_text()):
+        c, lat = r.get("cycles", {}), r.get("latency_ms", {})
+        ins, used = lat.get("instant", {}), lat.get("used_state", {})
+        closest = min((v["centre_m"] for v in r.get("violations", [])),
+                      default=min(r.get("closest_true_pairs_m") or [float("nan")]))
+        L.append(f"| {r['agvs']} x {r.get('rate_hz')} | {r.get('solver', meta.get('solver'))} "
+                 f"| {c.get('seen')} ({c.get('published')} / {c.get('late')} / "
+                 f"{c.get('hold')}) | {c.get('commanded_min')}..{c.get('commanded_max')} of "
+                 f"{r['agvs']} | {ins.get('p50')} / {ins.get('p99')} | {used.get('p50')} / "
+                 f"{used.get('p99')} | {r.get('planner_cpu_pct')} % of a core | "
+                 f"{r.get('planner_rss_mb')} ({r.get('planner_hwm_mb')}) | "
+                 f"{r.get('near_misses')} | {closest} |")
+    if meta:
+        L += ["", f"Code {meta.get('commit', '?')}, {meta.get('machine', '')}.", "",
+              f"- command: `{meta.get('command', '.venv/bin/python benchmarks/node_load.py')}`"]
+    return L + [""]
+
+
+def _soak(results: Path) -> list[str]:
+    """Section "Soak" from soak.json (benchmarks/soak.py), as the script summarises it."""
+    f = results / "soak.json"
+    if not f.exists():
+        return []
+    d = json.loads(f.read_text())
+    t = d.get("total", d)
+    L = ["## Soak: randomised plants, fleets and faults (issue 15)", "",
+         d.get("description", "In-process, simulated clock: the planner node's cycle "
+               "(`control/report_cycle.py`) against the AGV emulator with faults; safety "
+               "from the emulator's independent check of the true bodies."), "",
+         "| runs | AGV-steps | simulated s | cycles | collisions | separation breaches | "
+         "unresolved deadlocks | stall episodes resolved | plans not published | wall s |",
+         "|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|"]
+    L.append(f"| {t.get('runs')} | {t.get('agv_steps')} | {t.get('simulated_s')} | "
+             f"{t.get('cycles')} | {t.get('collisions')} | {t.get('separation_breaches')} | "
+             f"{t.get('unresolved_deadlocks')} | {t.get('stalls_resolved')} | "
+             f"{t.get('not_published')} | {t.get('wall_s')} |")
+    if d.get("notes"):
+        L += [""] + [f"- {n}" for n in d["notes"]]
+    L += ["", f"- command: `{d.get('command', '.venv/bin/python benchmarks/soak.py')}`"]
+    return L + [""]
+
+
 def _plane_rule_cost(wr: dict, before_json: Path) -> list[str]:
     """The working rates before / after the plane rule of issue 14 (same commands)."""
     if not before_json.exists():
@@ -378,6 +441,8 @@ def build(results: Path, figures: Path, md: Path) -> str:
     L += _movingai_ros(results)
     L += _block_plants(results)
     L += _transport_orders(results)
+    L += _node_load(results)
+    L += _soak(results)
     gifs = sorted(figures.glob("anim_*.gif"))
     if gifs:
         L += ["## Animations (the paper's supplementary movies)", "",

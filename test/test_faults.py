@@ -338,10 +338,11 @@ def test_too_fast_is_flagged_non_compliant(too_fast):
     assert named_with(too_fast, "agv10", NONCOMPLIANT), too_fast.text()[:800]
 
 
-@pytest.mark.xfail(strict=False, reason="issue 15 item 4: an AGV twice too fast is flagged at "
-                   "its first report of that speed and then held with a region round it, but "
-                   "in 2 of 4 runs here it had already closed on the AGV ahead: centres down "
-                   "to 1.04-1.18 m (safety 1.5 m) before the hold took effect")
+@pytest.mark.xfail(strict=False, reason="issue 15 item 4: no planner can: an AGV that follows "
+                   "another at the safety distance and turns twice too fast comes inside it "
+                   "within 0.1 s (seen 22 ms after the fault went on, in 2 of 4 runs), before "
+                   "its first report; it is flagged at that report and held with a region "
+                   "round it from the next cycle")
 def test_too_fast_is_kept_clear_of(too_fast):
     no_near_miss(too_fast)
 

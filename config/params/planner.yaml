@@ -17,11 +17,12 @@ planner:
     time_limit_s: 1.0            # solver time limit per cycle, s
     deadline_s: 2.0              # wall-clock deadline of a solve, s, then fall back
     seed: 0
-    stale_after_s: 2.0           # older AGV states make the AGV a fixed obstacle, s
+    stale_after_s: 2.0           # older AGV states (and older than 2.5 of its report intervals) make the AGV a fixed obstacle, s
     off_plant_tolerance_m: 0.5   # farther than this from every lane cell is off the plant, m
     command_validity_s: 0.0      # RouteCommand.valid_for, s; 0 = the horizon
     late_tolerance_s: 0.25       # a plan later than this (s) is dropped; AGVs keep the last one
-    state_sync_timeout_s: 0.5    # wait (wall s) for the AGVs' states of the cycle instant
+    state_sync_timeout_s: 0.5    # wait (wall s, at most a tenth of period_s) for the AGVs' states of the cycle instant
+    plan_ahead_s: 1.0            # on a running clock, plan for this much after the cycle instant, s; 0 = the instant
     # agv_ids: [agv01, agv02]    # default (unset): the plant file's fleet section
     require_all_agvs: true       # move nobody until every AGV has reported once
     agv_topic_prefix: /agv
