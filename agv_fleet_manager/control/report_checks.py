@@ -127,6 +127,7 @@ def judge_compliance(tr: Vehicle, r: StateReport, config: PlanningConfig
     if tr.noncompliant is None:
         tr.noncompliant_since = r.stamp_s
     tr.noncompliant_until = r.stamp_s + COMPLIANCE_HOLD_S
+    tr.still_at, tr.told_m = (r.x, r.y, r.stamp_s), 0.0  # judged: count afresh from here
     how = (f"too fast: {r.speed_mps:.2f} m/s, the plant's speed is {config.speed_mps} m/s"
            if fast else
            f"off its commanded route ({away:.2f} m from it)" if away > tol else

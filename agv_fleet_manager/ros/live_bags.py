@@ -267,6 +267,10 @@ def _live_cycle(ev: dict, ep: Epoch, cells, cfg) -> CycleResult | str:
     rec = ep.cmds.get(cycle)
     if not st["agv_count"]:
         return "no plan: no AGV state"
+    if cycle == max(set(ep.cmds) | set(ep.status)) and (
+            {c.agv_id for c in rec or ()} < {c.agv_id for c in got}):
+        return ("the bag ends before this cycle's commands were all recorded (the recorder "
+                "stopped)")  # as the offline replay skips it
     ok, summary = check_commands(got, cells, cfg.planning)
     note, diffs = "", []
     if st["backend"] == "previous":
