@@ -4,10 +4,12 @@
 At the cycle's instant ``due`` (the timer's):
 
 1. Wait for the live AGVs' states of that instant, at most ``state_sync_timeout_s`` and never
-   more than STATE_WAIT_SHARE of the period: a slow reporter never holds the cycle back.
+   more than STATE_WAIT_SHARE of the period: a slow reporter never holds the cycle back. Once
+   cycles plan ahead (the clock runs on), not at all: the plan is from predictions anyway.
 2. Choose the plan's instant. When the clock has stood still while waiting (a lockstep
    simulated clock: nothing moves while the planner plans) it is ``due`` itself. Otherwise
-   the AGVs drive on while the planner plans, so the plan is for ``plan_ahead_s`` later,
+   the AGVs drive on while the planner plans, so the plan is for ``plan_ahead_s`` later (more
+   when recent cycles took longer to get their commands out: :meth:`ReportCycle.lead_s`),
    rounded up onto the grid of time steps the commands run on: each AGV is planned from where
    its command puts it then (the tracker's prediction, with the uncertainty its state's age
    gives: :mod:`.regions`), and the solver's deadline is cut so that the plan is out before
@@ -24,6 +26,7 @@ At the cycle's instant ``due`` (the timer's):
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -35,6 +38,10 @@ from .params import PlannerNodeConfig
 STATE_WAIT_SHARE = 0.1
 #: node-clock seconds kept free between the solver's deadline and the plan's instant
 PUBLISH_MARGIN_S = 0.05
+#: the lead covers the slowest of the last LEAD_WINDOW cycles (from the instant to commands
+#: sent) plus this, for the commands to reach the AGVs (s)
+LEAD_WINDOW = 10
+DELIVERY_MARGIN_S = 0.3
 #: a solve is never given less than this (wall s); a plan that then comes too late is not
 #: handed out, and the AGVs keep their commands
 MIN_DEADLINE_S = 0.05
@@ -70,6 +77,14 @@ class ReportCycle:
         self.cycle = 0
         self._origin: float | None = None  # the time-step grid of the commands
         self._last_instant = -math.inf
+        self._took: deque[float] = deque(maxlen=LEAD_WINDOW)  # due -> commands out (s)
+
+    def lead_s(self, cfg: PlannerNodeConfig) -> float:
+        """How far ahead of the cycle instant to plan: ``plan_ahead_s``, or more when recent
+        cycles took longer to hand their commands out (plus DELIVERY_MARGIN_S for them to
+        reach the AGVs), at most a period."""
+        need = max(self._took, default=0.0) + DELIVERY_MARGIN_S
+        return min(max(cfg.plan_ahead_s, need), cfg.planning.period_s)
 
     def instant(self, due_s: float, now_s: float, cfg: PlannerNodeConfig) -> float:
         """The plan's instant for a cycle due at ``due_s`` when the clock reads ``now_s``."""
@@ -77,7 +92,7 @@ class ReportCycle:
         if cfg.plan_ahead_s <= 0 or now_s - due_s <= EPS_T:  # the clock stands still
             self._origin = due_s
             return due_s
-        want = due_s + cfg.plan_ahead_s
+        want = due_s + self.lead_s(cfg)
         if self._origin is None or want - self._origin > 10 * cfg.planning.horizon_s + 1e3:
             self._origin = want
         k = math.ceil((want - self._origin) / dt - 0.25)  # up to a quarter step less ahead
@@ -95,7 +110,9 @@ class ReportCycle:
         planning = cfg.planning
         synced = True
         wait_s = min(cfg.state_sync_timeout_s, STATE_WAIT_SHARE * planning.period_s)
-        if wait:
+        if self._took:  # the clock runs on while we plan: plan ahead, from predictions
+            wait_s = 0.0
+        if wait and wait_s > 0:
             synced = m.tracker.wait_fresh(due_s, cfg.stale_after_s, wait_s)
         t = self.instant(due_s, clock(), cfg)
         self._last_instant = t
@@ -136,6 +153,12 @@ class ReportCycle:
         m.hand_out(out.plan, cmds)
         res.commands = cmds
         return res
+
+    def handed_out(self, res: CycleResult, now_s: float) -> None:
+        """The host has sent ``res``'s commands at ``now_s`` (node clock): later cycles plan
+        far enough ahead for that."""
+        if res.instant_s > res.due_s:
+            self._took.append(now_s - res.due_s)
 
     def _with_prefix(self, cmds: list[CommandSpec], now_s: float, t_s: float, dt: float
                      ) -> list[CommandSpec]:

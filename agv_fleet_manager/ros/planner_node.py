@@ -347,6 +347,7 @@ class PlannerNode(Node):
             pub = self._cmd_pubs.get(c.agv_id)
             if pub is not None:
                 pub.publish(convert.command_msg(c))
+        self.reporter.handed_out(res, self._now_s())
         active = sum(1 for a in snap.snapshot.agvs if a.active)
         self._publish_status(
             self._now_s(), cycle, plan.backend or out.requested, out.solve_wall_s,
