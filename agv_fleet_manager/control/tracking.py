@@ -200,7 +200,8 @@ class FleetTracker:
                 tr.heard_s = max(tr.heard_s, r.stamp_s)
             if problem is None:
                 problem = self._apply_pose(tr, r)
-                if problem is None and r.stamp_s >= tr.stamp_s - EPS_T:  # the newest
+                if (problem is None and r.stamp_s >= tr.stamp_s - EPS_T  # the newest
+                        and r.status != STATUS_ERROR):  # (stopped: said below)
                     tr.working = r.status == STATUS_WORKING
                     problem = judge_compliance(tr, r, self.config)
                 if problem is None and r.status == STATUS_ERROR:
@@ -325,9 +326,11 @@ class FleetTracker:
                     # Under the command protocol it has followed its last command since (or
                     # stopped at its expiry): hold it there, as a fixed obstacle.
                     stale.append(a)
-                    # not along its command: it does not follow it
+                    # Not along its command when it does not follow it (non-compliant), or
+                    # says it has stopped (STATUS_ERROR: broken down, or it refused a command)
                     own = tr.bad is not None and tr.bad.kind == "non_compliant"
-                    pred = None if own else self._predict(tr, now_s, anywhere=True)
+                    stopped = tr.bad is not None and tr.bad.kind == "agv_error"
+                    pred = None if own or stopped else self._predict(tr, now_s, anywhere=True)
                     cell = tr.cell if pred is None else pred[1]
                     why = (f"bad input: {tr.bad}" if tr.bad is not None
                            else f"state {age:.2f} s old (> {limit:g} s)")
