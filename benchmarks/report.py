@@ -302,12 +302,12 @@ def _node_load(results: Path) -> list[str]:
          "N emulated AGVs (`agv_emulator` processes, random phases, 10 % jitter) reporting at "
          "R Hz each, not in step with the planner, over loopback DDS to one real `planner` "
          "node on wall time; a generated warehouse, one far goal per AGV. *instant*: from the "
-         "cycle's instant to the command's arrival at the AGV (the planner's own "
-         "state-to-command latency: the states it plans from are the newest at that instant, "
-         "and the plan is for `plan_ahead_s` = 1 s later); *used state*: from the stamp of the "
-         "newest state of that AGV the plan was built from to the command's arrival (includes "
-         "the state's age at the instant, up to 1/R). CPU: the planner's process tree during "
-         "the window.", "",
+         "command's stamp (its first waypoint: the last time step before it was sent, where "
+         "the part of the previous command it continues begins) to its arrival at the AGV; "
+         "the plan itself is for `plan_ahead_s` (1 s) or more after the cycle's instant. "
+         "*used state*: from the stamp of the newest state of that AGV the plan was built "
+         "from to the command's arrival. CPU: the planner's process tree during the window.",
+         "",
          "| AGVs x Hz | solver | cycles (published / late / held) | AGVs commanded per "
          "published cycle | instant p50 / p99 ms | used state p50 / p99 ms | planner CPU | "
          "RSS MB (peak) | near misses | closest bodies m |",
@@ -325,8 +325,9 @@ def _node_load(results: Path) -> list[str]:
                  f"{r.get('planner_rss_mb')} ({r.get('planner_hwm_mb')}) | "
                  f"{r.get('near_misses')} | {closest} |")
     if meta:
-        L += ["", f"Code {meta.get('commit', '?')}, {meta.get('machine', '')}.", "",
-              f"- command: `{meta.get('command', '.venv/bin/python benchmarks/node_load.py')}`"]
+        L += ["", f"Code {meta.get('commit', '?')}, {meta.get('machine', '')}.", ""]
+        L += [f"- {n}" for n in meta.get("notes", [])]
+        L += [f"- command: `{meta.get('command', '.venv/bin/python benchmarks/node_load.py')}`"]
     return L + [""]
 
 
