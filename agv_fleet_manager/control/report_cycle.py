@@ -117,14 +117,16 @@ class ReportCycle:
         t = self.instant(due_s, clock(), cfg)
         self._last_instant = t
         ahead = t > due_s + EPS_T
+        # staleness is judged now, at the cycle's instant: planning ahead ages no state
+        stale_s = cfg.stale_after_s + (t - due_s)
         if self.desk is not None:
-            self.desk.step(t, self.desk.unavailable(t, cfg.stale_after_s))
+            self.desk.step(t, self.desk.unavailable(t, stale_s))
         self.cycle += 1
         deadline = cfg.deadline_s
         if ahead:  # the plan must be out before its instant (+ the tolerance)
             deadline = max(MIN_DEADLINE_S, min(deadline, t + cfg.late_tolerance_s
                                                - PUBLISH_MARGIN_S - clock()))
-        decision = m.plan_cycle(t, self.cycle, stale_after_s=cfg.stale_after_s,
+        decision = m.plan_cycle(t, self.cycle, stale_after_s=stale_s,
                                 deadline_s=deadline, require_all=cfg.require_all_agvs)
         res = CycleResult(self.cycle, due_s, t, decision, synced=synced)
         if not synced:
