@@ -20,6 +20,7 @@ from agv_fleet_manager.core import (
     plant_from_dict,
 )
 from agv_fleet_manager.core.conflicts import check_separated
+from agv_fleet_manager.sim.instances import grid_plant_dict  # noqa: F401 (tests import it here)
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "config/plants/paper_plant.yaml"
@@ -39,24 +40,6 @@ def config():
 @pytest.fixture(scope="session")
 def paper_cells(paper_plant, config):
     return CellGraph(paper_plant, config.cell_length_m)
-
-
-def grid_plant_dict(cols: int, rows: int, spacing: float, rng: random.Random,
-                    two_way_p: float = 0.3) -> dict:
-    """A small grid plant with random lane directions and some two-way aisles; strongly
-    connected is not required (tests only use reachable paths)."""
-    nodes = [{"id": f"{x}_{y}", "x": x * spacing, "y": y * spacing}
-             for x in range(cols) for y in range(rows)]
-    lanes = []
-    for x in range(cols):
-        for y in range(rows):
-            for dx, dy in ((1, 0), (0, 1)):
-                if x + dx < cols and y + dy < rows:
-                    a, b = f"{x}_{y}", f"{x + dx}_{y + dy}"
-                    if rng.random() < 0.5:
-                        a, b = b, a
-                    lanes.append({"from": a, "to": b, "two_way": rng.random() < two_way_p})
-    return {"name": "random_grid", "nodes": nodes, "lanes": lanes}
 
 
 def random_instance(seed: int, n_agvs: int, cols: int = 3, rows: int = 3, spacing: float = 2.0,

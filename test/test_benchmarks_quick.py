@@ -99,3 +99,37 @@ def test_crossing_instance_size_and_conflicts():
     p, info = crossing_instance(60, seed=3)
     # every crossing pair shares a conflict component: fewer components than AGVs
     assert len(p.component_agvs()) <= p.num_agvs - info["pairs"]
+
+
+def test_soak_smallest_run_shape_and_no_collision_under_command(tmp_path):
+    """One short soak run (benchmarks/soak.py): the planner node's cycle over emulated AGVs
+    with faults, checked by the emulator's independent safety check. Collisions a faulty
+    vehicle drives into are counted apart (fault_driven); those under command must be 0."""
+    from benchmarks import soak
+
+    out = tmp_path / "soak.json"
+    assert soak.main(["--quick", "--agv-steps", "1", "--seed", "0", "--out", str(out)]) == 0
+    s = json.loads(out.read_text())
+    assert s["command"] == f"benchmarks/soak.py --quick --agv-steps 1 --seed 0 --out {out}"
+    assert {"platform", "cpu_count", "packages"} <= set(s["machine"])
+    assert {"agv_steps", "collision", "under_command", "unresolved_deadlock"} <= set(
+        s["definitions"])
+    tot, runs = s["totals"], s["runs"]
+    assert tot["runs"] == len(runs) == 1
+    r = runs[0]
+    assert r["agvs"] >= 2 and r["duration_s"] >= 260
+    assert tot["agv_steps"] == r["agv_steps"] == round(r["agvs"] * r["duration_s"])  # dt 1 s
+    assert abs(r["cycles"] - r["duration_s"] / 3.0) <= 1  # the default period
+    assert abs(r["safety"]["checks"] - 10 * r["duration_s"]) <= 2  # 10 Hz
+    assert r["commands"] > r["cycles"] and r["reports"] > r["agvs"] * r["duration_s"] * 0.1
+    assert r["faults_injected"] == len([f for f in r["faults"] if f["kind"] != "recovery"
+                                        and "skipped" not in str(f.get("done"))])
+    for cls in ("under_command", "fault_driven"):
+        assert set(r["safety"][cls]) >= {"collision_episodes", "breach_episodes",
+                                         "collision_samples", "breach_samples"}
+    assert {"unresolved_deadlocks", "stalls_resolved", "not_published", "fallbacks",
+            "separation_breaches_under_command", "crashes"} <= set(tot)
+    assert tot["crashes"] == 0, r["crash"]
+    assert tot["collisions_under_command"] == 0, r["safety"]["events"]
+    assert tot["collisions"] == sum(r["safety"][c]["collision_episodes"]
+                                    for c in ("under_command", "fault_driven"))

@@ -77,3 +77,22 @@ def loop_snapshot(cells, config, n_agvs: int, seed: int, follow: float = 0.5,
     if len(agvs) != n_agvs:
         raise RuntimeError(f"could not place {n_agvs} separated AGVs")
     return FleetSnapshot(tuple(agvs))
+
+
+def grid_plant_dict(cols: int, rows: int, spacing: float, rng, two_way_p: float = 0.3,
+                    prefix: str = "", name: str = "random_grid") -> dict:
+    """A grid plant (as a plant-file dict) with random lane directions and some two-way
+    aisles (probability ``two_way_p``); node ids ``{prefix}{x}_{y}``. Strongly connected is
+    not guaranteed. ``rng``: a :class:`random.Random`."""
+    nodes = [{"id": f"{prefix}{x}_{y}", "x": x * spacing, "y": y * spacing}
+             for x in range(cols) for y in range(rows)]
+    lanes = []
+    for x in range(cols):
+        for y in range(rows):
+            for dx, dy in ((1, 0), (0, 1)):
+                if x + dx < cols and y + dy < rows:
+                    a, b = f"{prefix}{x}_{y}", f"{prefix}{x + dx}_{y + dy}"
+                    if rng.random() < 0.5:
+                        a, b = b, a
+                    lanes.append({"from": a, "to": b, "two_way": rng.random() < two_way_p})
+    return {"name": name, "nodes": nodes, "lanes": lanes}
