@@ -38,7 +38,10 @@ One run, all in-process on a simulated clock:
   the safety distance: separation breach; bodies overlapping: collision; it shares no code
   with the planner or its validator). Each breach is classed ``under_command`` (neither body
   is under a motion or identity fault, nor within GRACE_S after one: the planner's
-  responsibility) or ``fault_driven``; counted per check (samples) and per pair episode.
+  responsibility) or ``fault_driven``; counted per check (samples) and per pair episode
+  (a breach episode: from a pair's first check closer than the safety distance to the next
+  check without; a collision episode: the same for overlapping bodies; each classed at its
+  start).
 * stalls: an AGV with a task that has not moved (STILL_M) for STALL_S while no fault of its
   own was on (nor cleared within STALL_S) is in a stall episode; it resolves when it moves.
   An **unresolved deadlock** is a stall episode still going at the end of a run (the last
@@ -584,15 +587,16 @@ class Run:
                 ep = (cls, now)
                 self.breach[cls]["breach_episodes"] += 1
             pairs[(a, b)] = ep
+            ev_cls = ep[0]
             if contact:
                 contacts.add((a, b))
-                if (a, b) not in self._contacts:
-                    self.breach[ep[0]]["collision_episodes"] += 1
-                    new = True
+                if (a, b) not in self._contacts:  # a collision begins: its class is now's
+                    self.breach[cls]["collision_episodes"] += 1
+                    new, ev_cls = True, cls
             if new and len(self.breach_events) < MAX_EVENTS:
                 self.breach_events.append({
                     "t_s": round(now, 2), "a": a, "b": b, "centre_m": round(d, 3),
-                    "collision": contact, "class": ep[0],
+                    "collision": contact, "class": ev_cls,
                     "recent_faults": [f for f in self.faults if f["agv"] in
                                       (a.split("#")[0], b.split("#")[0])][-3:]})
             if ep[0] == "fault_driven" and now - ep[1] >= UNTANGLE_S:
