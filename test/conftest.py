@@ -107,6 +107,7 @@ MODULE_LAYERS = {
     "test_ros_blocks.py": ("dds",),
     "test_ros_integration.py": ("dds",),
     "test_ros_logic.py": ("logic",),
+    "test_tracking_chain.py": ("logic",),
     "test_sim.py": ("sim",),
     "test_solvers.py": ("unit",),
     "test_structure.py": ("unit",),

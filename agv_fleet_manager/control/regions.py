@@ -19,6 +19,7 @@ plan along the cut paths, and the validator checks the plan as ever.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -26,22 +27,34 @@ from scipy.spatial import cKDTree
 
 from ..core.cells import CellGraph, CellId
 from ..core.types import FleetSnapshot, PlanningConfig
-from .messages import EPS_T
+from .messages import EPS_T, CommandSpec
 from .vehicle import Vehicle
 
 
+def command_visits(cmd: CommandSpec, later: Sequence[CommandSpec], until: float
+                   ) -> list[tuple[int, float]]:
+    """(cell, stamp) of ``cmd``'s waypoints before ``until`` and before the first of
+    ``later`` (commands sent after it) that begins after it: what it was followed for."""
+    if not cmd.waypoints:
+        return []
+    t0 = cmd.waypoints[0].stamp_s
+    nxt = [c.waypoints[0].stamp_s for c in later if c.waypoints
+           and c.waypoints[0].stamp_s > t0 + EPS_T]
+    end = min([until, *nxt])
+    return [(int(w.cell), w.stamp_s) for w in cmd.waypoints if w.stamp_s < end - EPS_T]
+
+
 def trail(tr: Vehicle, at_s: float, trust_s: float, cell: CellId) -> frozenset[int]:
-    """Cells of ``tr``'s command with waypoint stamps from ``tr.stamp_s + trust_s`` up to
-    ``at_s`` (exclusive), other than ``cell`` (where it is planned)."""
+    """Cells of ``tr``'s commands since its state with waypoint stamps from
+    ``tr.stamp_s + trust_s`` up to ``at_s`` (exclusive), other than ``cell`` (where it is
+    planned): those still in its history and those folded into its chain
+    (``tr.chain_cells``, however long it has been silent)."""
     if tr.command is None or at_s - tr.stamp_s <= trust_s + EPS_T:
         return frozenset()
     lo = tr.stamp_s + trust_s - EPS_T
-    out = set()
-    for cmd in tr.commands:  # the commands it has followed since, each up to the next
-        nxt = [c.waypoints[0].stamp_s for c in tr.commands if c.waypoints
-               and c.waypoints[0].stamp_s > cmd.waypoints[0].stamp_s + EPS_T]
-        until = min([at_s, *nxt])
-        out.update(int(w.cell) for w in cmd.waypoints if lo <= w.stamp_s < until - EPS_T)
+    out = {c for c, t in tr.chain_cells.items() if lo <= t < at_s - EPS_T}
+    for k, cmd in enumerate(tr.commands):  # each followed up to the next that began later
+        out.update(c for c, t in command_visits(cmd, tr.commands[k + 1:], at_s) if t >= lo)
     return frozenset(out - {cell})
 
 

@@ -28,7 +28,7 @@ from .messages import (
     check_state_report,
     command_cell_at,
 )
-from .regions import trail, uncontrolled_region
+from .regions import command_visits, trail, uncontrolled_region
 from .report_checks import FUTURE_TOLERANCE_S, check_stamp, judge_compliance, judge_duplicate
 from .vehicle import Vehicle
 
@@ -239,12 +239,18 @@ class FleetTracker:
         gap = r.stamp_s - tr.stamp_s
         if EPS_T < gap < math.inf:  # the report rate, to judge staleness by
             tr.interval_s = gap if tr.interval_s <= 0 else 0.8 * tr.interval_s + 0.2 * gap
+        repeat = abs(gap) <= EPS_T  # the newest state again (sent twice, replayed)
         tr.cell, tr.stamp_s, tr.bad = c, r.stamp_s, None
-        then = tr.command_at(r.stamp_s)
-        dt = self.config.dt_s
-        tr.followed = then if then is not None and c in (
-            command_cell_at(then, r.stamp_s), command_cell_at(then, r.stamp_s + dt)) else None
-        tr.idle_seen = then is None
+        if not repeat:  # (a repeat would lose the chain: its command may have left the
+            # history since)
+            then = tr.command_at(r.stamp_s)
+            dt = self.config.dt_s
+            tr.followed = then if then is not None and c in (
+                command_cell_at(then, r.stamp_s), command_cell_at(then, r.stamp_s + dt)
+            ) else None
+            tr.idle_seen = then is None
+            tr.chain, tr.chain_broken = None, False  # the chain begins again from this state
+            tr.chain_cells = {}
         if tr.task is not None and tr.path is None:
             self._resolve(tr)
         return None
@@ -254,23 +260,33 @@ class FleetTracker:
         segments at or after the last known index (ties: the earliest), rounded to the
         nearer end. None when no segment is within the off-plant tolerance.
 
-        The segments just ahead (a few horizons) are searched first, then one full lap."""
+        The segment that ends at the last known index counts too, on its three quarters
+        nearer that index (an AGV rounded up to its next cell is still on it, or a little
+        behind by its localisation's noise), unless the way on turns back over it. Without it, a tour that
+        comes back over the same cells (a spur, a two-way aisle) passes the AGV's point
+        again later, nearer than the cell it was rounded to, and the index jumped to the way
+        back (bug B of the soak). The segments just ahead (a few horizons) are searched
+        first, then one full lap."""
         xy = self.cells.xy
         n_seg = tr.segments_ahead()
         if n_seg == 0:
             d = float(np.hypot(*(p - xy[tr.cell_at(tr.index)])))
             return tr.index if d <= self.off_plant_tolerance_m else None
+        back = 1 if tr.index > 0 else 0
         window = 4 * (self.config.horizon_steps + 1)
         for n in sorted({min(n_seg, window), n_seg}):
-            idx = [tr.cell_at(tr.index + k) for k in range(n + 1)]
+            idx = [tr.cell_at(tr.index + k) for k in range(-back, n + 1)]
             a, b = xy[idx[:-1]], xy[idx[1:]]
             d = b - a
             dd = np.einsum("ij,ij->i", d, d)
             s = np.clip(np.einsum("ij,ij->i", p - a, d) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
             dist = np.hypot(*(p - (a + s[:, None] * d)).T)
+            if back and (s[0] < 0.25 or idx[0] == idx[2]):
+                dist[0] = np.inf  # at the cell before (it does not drive backwards), or the
+                # way on turns back over it (a dead end, a detour out and back): it is on that
             k = int(np.flatnonzero(dist <= dist.min() + 1e-9)[0])  # earliest of the nearest
             if dist[k] <= self.off_plant_tolerance_m:
-                return tr.index + k + (1 if s[k] > 0.5 + 1e-9 else 0)
+                return max(tr.index, tr.index - back + k + (1 if s[k] > 0.5 + 1e-9 else 0))
         return None
 
     @staticmethod
@@ -336,8 +352,8 @@ class FleetTracker:
                            else f"state {age:.2f} s old (> {limit:g} s)")
                     if own:
                         regions[a] = uncontrolled_region(self.cells, self.config, tr, now_s)
-                    elif pred is not None:
-                        regions[a] = trail(tr, now_s, self.config.dt_s, cell)
+                    elif pred is not None:  # it may have stopped anywhere since its state
+                        regions[a] = trail(tr, now_s, 0.0, cell) | ({tr.cell} - {cell})
                     notes.append(f"{a}: fixed obstacle at cell {cell}"
                                  + (f" (by its plan {tr.command.plan_id})" if pred else "")
                                  + f": {why}")
@@ -382,7 +398,11 @@ class FleetTracker:
                 tr = self.tracks.get(c.agv_id)
                 if tr is not None:
                     tr.command = c
-                    tr.commands = (tr.commands + (c,))[-COMMAND_HISTORY:]
+                    kept = tr.commands + (c,)
+                    while len(kept) > COMMAND_HISTORY:  # fold the oldest into the chain
+                        self._fold(tr, kept[0], kept[1:])
+                        kept = kept[1:]
+                    tr.commands = kept
 
     def _predict(self, tr: Vehicle, now_s: float, anywhere: bool = False
                  ) -> tuple[int | None, CellId] | None:
@@ -392,21 +412,15 @@ class FleetTracker:
         show it following the command then in force, or when the last command does not go
         on from that one (then it stands where it was seen). ``anywhere``: also when the
         cell is not ahead on its task path (index None)."""
-        cmd, then = tr.command, tr.followed
-        if cmd is None or not cmd.waypoints or (then is None and not tr.idle_seen):
+        cmd = tr.command
+        if (cmd is None or not cmd.waypoints or (tr.followed is None and not tr.idle_seen)
+                or tr.chain_broken):
             return None
-        # every command since goes on from where the one before put it (or, after a state
-        # with no command in force, the first starts where it stood)
-        since = then.waypoints[0].stamp_s if then is not None else tr.stamp_s
-        starts = [c.waypoints[0].stamp_s if c.waypoints else -math.inf for c in tr.commands]
+        then = tr.chain if tr.chain is not None else tr.followed
         for k, c in enumerate(tr.commands):
-            t0 = starts[k]
-            if c is then or t0 <= since + EPS_T or any(s <= t0 + EPS_T for s in starts[k + 1:]):
-                continue  # before its state, or replaced before it began
-            was = command_cell_at(then, t0) if then is not None else tr.cell
-            if was != c.waypoints[0].cell:
+            ok, then = self._chain_step(tr, then, c, tr.commands[k + 1:])
+            if not ok:
                 return None
-            then = c
         c_now = command_cell_at(cmd, now_s)
         if c_now is None or c_now == tr.cell:
             return None
@@ -416,6 +430,40 @@ class FleetTracker:
                 if tr.cell_at(tr.index + k) == c_now:
                     return tr.index + k, c_now
         return (None, c_now) if anywhere else None
+
+    @staticmethod
+    def _chain_step(tr: Vehicle, then: CommandSpec | None, c: CommandSpec,
+                    later: Sequence[CommandSpec]) -> tuple[bool, CommandSpec | None]:
+        """One step along the chain of commands since ``tr``'s newest state, from ``then``
+        (the chain's last command; None: it stood where it was seen) to ``c`` (``later``:
+        the commands sent after ``c``): (False, None) when ``c`` does not go on from where
+        ``then`` put the AGV, else (True, the chain's last command). A command that began
+        at or before that state, or was replaced before it began, is passed over."""
+        # (with no command in force at its state, every command sent since counts; those
+        # already known then all begin after it)
+        since = tr.followed.waypoints[0].stamp_s if tr.followed is not None else -math.inf
+        t0 = c.waypoints[0].stamp_s if c.waypoints else -math.inf
+        if (c is then or t0 <= since + EPS_T
+                or any((d.waypoints[0].stamp_s if d.waypoints else -math.inf) <= t0 + EPS_T
+                       for d in later)):
+            return True, then
+        was = command_cell_at(then, t0) if then is not None else tr.cell
+        return (True, c) if was == c.waypoints[0].cell else (False, None)
+
+    def _fold(self, tr: Vehicle, c: CommandSpec, later: Sequence[CommandSpec]) -> None:
+        """``c`` leaves ``tr``'s command history: take it into the chain (bug A of the soak:
+        with only the history, a silent AGV five commands on was planned back at its last
+        reported cell, where it no longer was)."""
+        if tr.chain_broken or (tr.followed is None and not tr.idle_seen):
+            return
+        ok, then = self._chain_step(tr, tr.chain if tr.chain is not None else tr.followed,
+                                    c, later)
+        if not ok:
+            tr.chain, tr.chain_broken, tr.chain_cells = None, True, {}
+        elif then is c:  # followed until the next command began: its trail
+            tr.chain = c
+            for cell, t in command_visits(c, later, math.inf):
+                tr.chain_cells[cell] = max(t, tr.chain_cells.get(cell, -math.inf))
 
     def task_done(self, agv_id: str) -> bool:
         """The AGV's task path has ended (a non-loop task) and it is at its last cell."""

@@ -40,6 +40,13 @@ class Vehicle:
     followed: CommandSpec | None = None  # the command in force at its newest state, if that
     # state is where the command put it (else None)
     idle_seen: bool = False  # no command was in force at its newest state (it stood)
+    # the chain of commands since its newest state, folded as commands leave ``commands``:
+    # the last command of the chain among those that left (None: none left yet), and
+    # whether one of them did not go on from where the one before put it
+    chain: CommandSpec | None = None
+    chain_broken: bool = False
+    chain_cells: dict = field(default_factory=dict)  # cell -> latest stamp the chain's
+    # folded commands put it there (its trail beyond the history: regions.trail)
     working: bool = False  # its newest report says STATUS_WORKING (a pick or drop going on)
     pose_xy: tuple[float, float, float] | None = None  # the last in-order report: x, y, stamp
     # -- duplicate id (reports that jump impossibly; see report_checks.judge_duplicate)

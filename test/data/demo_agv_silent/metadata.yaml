@@ -3,15 +3,15 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 36000000000
+    nanoseconds: 36500000000
   files:
   - duration:
-      nanoseconds: 36000000000
-    message_count: 1076
+      nanoseconds: 36500000000
+    message_count: 1100
     path: demo_agv_silent.mcap
     starting_time:
       nanoseconds_since_epoch: 0
-  message_count: 1076
+  message_count: 1100
   relative_file_paths:
   - demo_agv_silent.mcap
   ros_distro: rosbags
@@ -27,7 +27,7 @@ rosbag2_bagfile_information:
       type: std_msgs/msg/String
       type_description_hash: 
         RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18
-  - message_count: 106
+  - message_count: 109
     topic_metadata:
       name: /clock
       offered_qos_profiles: []
@@ -43,7 +43,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/Task
       type_description_hash: 
         RIHS01_5f0524b63fae2b735fd52cfe54ee9ca5ea87d698d146f39e05aeb3bbaec05608
-  - message_count: 12
+  - message_count: 13
     topic_metadata:
       name: /planner/status
       offered_qos_profiles: []
@@ -51,7 +51,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/PlannerStatus
       type_description_hash: 
         RIHS01_91de1544f236e0b95f066f87550cd6c273599dc0c8266b93565eb9290f414570
-  - message_count: 88
+  - message_count: 90
     topic_metadata:
       name: /agv/agv01/state
       offered_qos_profiles: []
@@ -67,7 +67,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/RouteCommand
       type_description_hash: 
         RIHS01_41afbb203391a85e79ee2ba5858f2bfd24a15742d6b7b1375453f37920f3a037
-  - message_count: 88
+  - message_count: 90
     topic_metadata:
       name: /agv/agv02/state
       offered_qos_profiles: []
@@ -83,7 +83,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/RouteCommand
       type_description_hash: 
         RIHS01_41afbb203391a85e79ee2ba5858f2bfd24a15742d6b7b1375453f37920f3a037
-  - message_count: 88
+  - message_count: 90
     topic_metadata:
       name: /agv/agv03/state
       offered_qos_profiles: []
@@ -99,7 +99,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/RouteCommand
       type_description_hash: 
         RIHS01_41afbb203391a85e79ee2ba5858f2bfd24a15742d6b7b1375453f37920f3a037
-  - message_count: 88
+  - message_count: 90
     topic_metadata:
       name: /agv/agv04/state
       offered_qos_profiles: []
@@ -115,7 +115,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/RouteCommand
       type_description_hash: 
         RIHS01_41afbb203391a85e79ee2ba5858f2bfd24a15742d6b7b1375453f37920f3a037
-  - message_count: 88
+  - message_count: 90
     topic_metadata:
       name: /agv/agv05/state
       offered_qos_profiles: []
@@ -131,7 +131,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/RouteCommand
       type_description_hash: 
         RIHS01_41afbb203391a85e79ee2ba5858f2bfd24a15742d6b7b1375453f37920f3a037
-  - message_count: 88
+  - message_count: 90
     topic_metadata:
       name: /agv/agv06/state
       offered_qos_profiles: []
@@ -147,7 +147,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/RouteCommand
       type_description_hash: 
         RIHS01_41afbb203391a85e79ee2ba5858f2bfd24a15742d6b7b1375453f37920f3a037
-  - message_count: 88
+  - message_count: 89
     topic_metadata:
       name: /agv/agv07/state
       offered_qos_profiles: []
@@ -163,7 +163,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/RouteCommand
       type_description_hash: 
         RIHS01_41afbb203391a85e79ee2ba5858f2bfd24a15742d6b7b1375453f37920f3a037
-  - message_count: 87
+  - message_count: 89
     topic_metadata:
       name: /agv/agv08/state
       offered_qos_profiles: []
@@ -171,7 +171,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/AgvState
       type_description_hash: 
         RIHS01_b539973da7d6971fbfa66ed5301649ecbcb448ee624b95e7340ae9f21c76d4b3
-  - message_count: 11
+  - message_count: 12
     topic_metadata:
       name: /agv/agv08/route_command
       offered_qos_profiles: []
@@ -179,7 +179,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/RouteCommand
       type_description_hash: 
         RIHS01_41afbb203391a85e79ee2ba5858f2bfd24a15742d6b7b1375453f37920f3a037
-  - message_count: 87
+  - message_count: 89
     topic_metadata:
       name: /agv/agv09/state
       offered_qos_profiles: []
@@ -187,7 +187,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/AgvState
       type_description_hash: 
         RIHS01_b539973da7d6971fbfa66ed5301649ecbcb448ee624b95e7340ae9f21c76d4b3
-  - message_count: 11
+  - message_count: 12
     topic_metadata:
       name: /agv/agv09/route_command
       offered_qos_profiles: []
@@ -203,7 +203,7 @@ rosbag2_bagfile_information:
       type: agv_fleet_msgs/msg/AgvState
       type_description_hash: 
         RIHS01_b539973da7d6971fbfa66ed5301649ecbcb448ee624b95e7340ae9f21c76d4b3
-  - message_count: 11
+  - message_count: 12
     topic_metadata:
       name: /agv/agv10/route_command
       offered_qos_profiles: []
