@@ -5,6 +5,8 @@ bugs the soak found (benchmarks/soak.py).
   since its last state, not only the few the tracker keeps to judge states by.
 * B: on a tour that comes back over the same cells (a dead-end spur), the index along the
   route never jumps to the way back while the AGV is still on the way out.
+* A state stamped ahead of its arrival (an AGV whose clock runs fast: the soak's future_s
+  breaches) is taken as of its arrival while the planner's clock runs on.
 """
 
 from __future__ import annotations
@@ -143,3 +145,18 @@ def test_index_follows_an_agv_a_little_behind_its_rounded_cell():
     tr.update_state(at("agv1", 5.1, a + 0.45 * (b - a)))
     assert v.index == i + 1
     assert math.isclose(float(np.hypot(*(cells.xy[v.cell] - cells.xy[v.path[i + 1]]))), 0.0)
+
+
+@pytest.mark.parametrize("clock_runs", [True, False])
+def test_a_state_stamped_ahead_of_its_arrival(circumference, paper_cells, clock_runs):
+    """While the clock runs on (wall time), a state cannot come from the future: stamped
+    2 s ahead of its arrival, it is taken as of its arrival (the AGV's clock is fast; it was
+    there then). While the clock stands still (lockstep) it keeps its stamp. Farther ahead
+    than the tolerance, it is refused as a future stamp either way."""
+    tr, cells_ahead = circumference
+    tr.clock_runs = clock_runs
+    assert tr.update_state(at("agv01", 12.0, paper_cells.xy[cells_ahead[0]]), now_s=10.0) is None
+    assert tr.tracks["agv01"].stamp_s == (10.0 if clock_runs else 12.0)
+    p = tr.update_state(at("agv01", 30.0, paper_cells.xy[cells_ahead[1]]), now_s=10.5)
+    assert p is not None and p.kind == "future_stamp" and "30.000" in p.detail
+    assert tr.tracks["agv01"].cell == cells_ahead[0]

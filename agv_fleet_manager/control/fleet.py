@@ -191,6 +191,7 @@ class FleetManager:
             v = self.vehicles[i] if i is not None else None
             before = (v.cell, v.stamp_s) if v is not None else None
             p = self.tracker.update_state(r, topic_agv, now_s)
+            r = self.tracker.as_of_arrival(r, now_s)  # the stamp the tracker took
             if p is None and v is not None and v.stamp_s == r.stamp_s and before[0] is not None:
                 # standing still before the first cycle is not waiting: no one was told to go
                 since = before[1] if self._first_cycle_s is None else max(before[1],

@@ -117,6 +117,7 @@ class ReportCycle:
         t = self.instant(due_s, clock(), cfg)
         self._last_instant = t
         ahead = t > due_s + EPS_T
+        m.tracker.clock_runs = ahead  # states stamped ahead of arrival: as of arrival
         # staleness is judged now, at the cycle's instant: planning ahead ages no state
         stale_s = cfg.stale_after_s + (t - due_s)
         if self.desk is not None:

@@ -10,7 +10,7 @@ import math
 import threading
 import time
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -75,6 +75,9 @@ class FleetTracker:
         self.lookahead = max(config.horizon_steps,
                              int(round(config.follower_lookahead_m / config.cell_length_m))) + 1
         self._cv = threading.Condition()
+        # the host's clock runs on while it plans (wall time; set by the cycle): a state
+        # stamped ahead of its arrival is taken as of its arrival (as_of_arrival)
+        self.clock_runs = False
 
     @property
     def lock(self) -> threading.Condition:
@@ -192,6 +195,7 @@ class FleetTracker:
         key = topic_agv or r.agv_id
         if problem is None and now_s is not None and math.isfinite(now_s):
             problem = check_stamp(r, key, now_s, FUTURE_TOLERANCE_S + self.config.period_s)
+            r = self.as_of_arrival(r, now_s)
         with self._cv:
             tr = self.tracks.get(key)
             if tr is None:
@@ -214,6 +218,19 @@ class FleetTracker:
                 tr.bad = problem  # the newest news about it is bad: an obstacle until fixed
             self._cv.notify_all()
             return problem
+
+    def as_of_arrival(self, r: StateReport, now_s: float | None) -> StateReport:
+        """``r`` stamped no later than its arrival ``now_s`` while the clock runs on
+        (``clock_runs``): a state cannot come from the future, so a stamp ahead of the host's
+        clock is the AGV's clock running fast, and the pose is where it was on arrival.
+        Taken at its word, the AGV would be planned from there at an instant it has driven
+        past (the soak's future_s breaches). While the clock stands still (lockstep) a stamp
+        up to a period ahead is the AGVs' clock tick arriving before the planner's, and
+        kept."""
+        if (self.clock_runs and now_s is not None and math.isfinite(now_s)
+                and math.isfinite(r.stamp_s) and r.stamp_s > now_s + EPS_T):
+            return replace(r, stamp_s=float(now_s))
+        return r
 
     def _apply_pose(self, tr: Vehicle, r: StateReport) -> InputProblem | None:
         c, d = self.cells.nearest_cell(r.x, r.y)
