@@ -19,7 +19,13 @@ import pytest
 from agv_fleet_manager.control import tracking
 from agv_fleet_manager.control.messages import CommandSpec, StateReport, TaskSpec, WaypointSpec
 from agv_fleet_manager.control.tracking import FleetTracker
-from agv_fleet_manager.core import CellGraph, PlanningConfig, RouteDatabase, load_plant
+from agv_fleet_manager.core import (
+    CellGraph,
+    PlanningConfig,
+    RouteDatabase,
+    load_plant,
+    plant_from_dict,
+)
 
 from .conftest import ROOT
 
@@ -160,3 +166,29 @@ def test_a_state_stamped_ahead_of_its_arrival(circumference, paper_cells, clock_
     p = tr.update_state(at("agv01", 30.0, paper_cells.xy[cells_ahead[1]]), now_s=10.5)
     assert p is not None and p.kind == "future_stamp" and "30.000" in p.detail
     assert tr.tracks["agv01"].cell == cells_ahead[0]
+
+
+def test_a_segment_that_only_passes_near_does_not_locate_the_agv():
+    """A loop whose way back runs 0.5 m beside the way out (the off-plant tolerance): an
+    AGV seen on a cell of the way back, further on than the segments searched first, is
+    located there, not on the way out's segment that passes 0.5 m from it (it stood on one
+    cell, the tracker had it on another, and every command was refused)."""
+    plant = plant_from_dict({
+        "name": "hairpin", "params": {"safety_distance_m": 0.4, "agv_length_m": 0.3,
+                                      "agv_width_m": 0.2},
+        "nodes": [{"id": "a", "x": 0, "y": 0}, {"id": "b", "x": 20, "y": 0},
+                  {"id": "c", "x": 20, "y": 0.5}, {"id": "d", "x": 0, "y": 0.5}],
+        "lanes": [{"from": "a", "to": "b"}, {"from": "b", "to": "c"},
+                  {"from": "c", "to": "d"}, {"from": "d", "to": "a"}],
+        "routes": [{"id": "loop", "nodes": ["a", "b", "c", "d"]}],
+        "fleet": [{"id": "r1", "route": "loop", "start": "a"}]}, "hairpin")
+    cfg = PlanningConfig()
+    cells = CellGraph(plant, cfg.cell_length_m)
+    tr = FleetTracker(cells, RouteDatabase(cells), ["r1"], cfg, 0.5)
+    tr.set_task(TaskSpec("t", "r1", (), True, "loop"))
+    assert tr.update_state(at("r1", 0.0, cells.xy[cells.node_cell["a"]])) is None
+    back = cells.lane_cells[("c", "d")]
+    target = next(c for c in back if abs(cells.xy[c, 0] - 10.0) < 0.3)
+    assert tr.update_state(at("r1", 1.0, cells.xy[target])) is None
+    v = tr.tracks["r1"]
+    assert v.cell == target, (v.cell, cells.xy[v.cell], cells.xy[target])

@@ -38,6 +38,9 @@ STALE_INTERVALS = 2.5
 #: commands remembered per AGV, to judge a state by the one in force at its stamp
 COMMAND_HISTORY = 4
 MAX_INTERVAL_S = 10.0
+#: a route segment locates an AGV only within this share of a cell of its distance to the
+#: plant's nearest cell (_locate)
+LOCATE_SLACK = 0.25
 
 
 @dataclass
@@ -248,7 +251,7 @@ class FleetTracker:
         if dup is not None:
             return dup
         if tr.path is not None:
-            idx = self._locate(tr, np.array([r.x, r.y]))
+            idx = self._locate(tr, np.array([r.x, r.y]), d)
             if idx is not None:
                 tr.index, c = idx, tr.cell_at(idx)
             else:  # left its route: start the task again from where it is
@@ -272,7 +275,7 @@ class FleetTracker:
             self._resolve(tr)
         return None
 
-    def _locate(self, tr: Vehicle, p: np.ndarray) -> int | None:
+    def _locate(self, tr: Vehicle, p: np.ndarray, near_m: float = 0.0) -> int | None:
         """Index on the task path of the cell the AGV is at: the nearest point of the path's
         segments at or after the last known index (ties: the earliest), rounded to the
         nearer end. None when no segment is within the off-plant tolerance.
@@ -283,12 +286,17 @@ class FleetTracker:
         comes back over the same cells (a spur, a two-way aisle) passes the AGV's point
         again later, nearer than the cell it was rounded to, and the index jumped to the way
         back (bug B of the soak). The segments just ahead (a few horizons) are searched
-        first, then one full lap."""
+        first, then one full lap. A segment counts only within LOCATE_SLACK of a cell of
+        ``near_m`` (the distance to the nearest cell of the plant): one that merely passes
+        within the tolerance of the AGV, which stands on a cell of the route further on (after
+        an off-route fault), put it on the wrong cell, and every command was refused."""
         xy = self.cells.xy
         n_seg = tr.segments_ahead()
+        within = min(self.off_plant_tolerance_m,
+                     near_m + LOCATE_SLACK * self.config.cell_length_m)
         if n_seg == 0:
             d = float(np.hypot(*(p - xy[tr.cell_at(tr.index)])))
-            return tr.index if d <= self.off_plant_tolerance_m else None
+            return tr.index if d <= within else None
         back = 1 if tr.index > 0 else 0
         window = 4 * (self.config.horizon_steps + 1)
         for n in sorted({min(n_seg, window), n_seg}):
@@ -302,7 +310,7 @@ class FleetTracker:
                 dist[0] = np.inf  # at the cell before (it does not drive backwards), or the
                 # way on turns back over it (a dead end, a detour out and back): it is on that
             k = int(np.flatnonzero(dist <= dist.min() + 1e-9)[0])  # earliest of the nearest
-            if dist[k] <= self.off_plant_tolerance_m:
+            if dist[k] <= within:
                 return max(tr.index, tr.index - back + k + (1 if s[k] > 0.5 + 1e-9 else 0))
         return None
 
