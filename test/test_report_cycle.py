@@ -157,3 +157,125 @@ def test_keep_clear_cuts_paths_towards_a_region_not_away_from_it(paper_cells, co
     d = [math.hypot(*(xy[c] - xy[loop[8]])) for c in b.path_ahead]
     assert cut == ("b",) and all(x >= config.safety_distance_m - 1e-6 for x in d[1:])
     assert len(b.path_ahead) < 12 and a == ahead and o == owner
+
+
+GRID = """type octile
+height 5
+width 8
+map
+........
+.@@.@@..
+........
+.@@.@@..
+........
+"""
+#: (start, goal): two pairs crossing head-on and one parked on its goal (as the ROS one-shot)
+GRID_PAIRS = [("0,0", "7,4"), ("7,4", "0,0"), ("0,4", "7,0"), ("7,0", "0,4"), ("3,2", "3,2")]
+
+
+def _grid_lockstep(tmp_path, late: tuple[str, float] | None, steps: int = 40):
+    """A lockstep one-shot on a small grid with the coordination rules on (station tasks):
+    at each instant every AGV reports, the cycle plans for the instant itself, each command
+    is taken and the AGV reports again. ``late`` = (AGV, instant): that state comes only after
+    the cycle (as one that took longer than the cycle's state wait)."""
+    from agv_fleet_manager.core.cells import CellGraph
+    from agv_fleet_manager.core.plant import load_plant
+    from agv_fleet_manager.ros.one_shot import write_grid_plant
+
+    (tmp_path / "g.map").write_text(GRID)
+    pf = write_grid_plant(tmp_path / "g.map", tmp_path / "g.yaml", [g for _, g in GRID_PAIRS])
+    plant = load_plant(pf)
+    ids = [f"a{k}" for k in range(len(GRID_PAIRS))]
+    cfg = planner_config_from_params(
+        {"plant_file": str(pf), "solver": "greedy", "agv_ids": ids, "period_s": 1.0,
+         "dt_s": 1.0, "horizon_s": 3.0, "merge_zones": False, "deadline_s": 1.0,
+         "time_limit_s": 1.0}, plant.params, [])
+    assert cfg.detours is not None  # the rules re-route AGVs on task routes
+    cells = CellGraph(plant, cfg.planning.cell_length_m)
+    fm = make_fleet_manager(cfg, plant, cells, RouteDatabase(cells),
+                            planner_controller("greedy", cfg, plant, cells))
+    rc = ReportCycle(fm)
+    agvs = {a: MockAgv(a, cells, cells.node_cell[s], plant.params.speed_mps)
+            for a, (s, _) in zip(ids, GRID_PAIRS)}
+    goal = {a: cells.node_cell[g] for a, (_, g) in zip(ids, GRID_PAIRS)}
+
+    def report(a, t):
+        st = agvs[a].update(t)
+        fm.report_state(StateReport(a, t, st.x, st.y, st.speed_mps, st.status), now_s=t)
+
+    for a in ids:
+        report(a, 0.0)
+        assert fm.set_task(TaskSpec(f"goal-{a}", a, (str(GRID_PAIRS[ids.index(a)][1]),),
+                                    loop=False)) is None
+    out = {"refused": [], "first_cell": {}, "arrived": {}}
+    for k in range(1, steps + 1):
+        t = float(k)
+        for a in ids:
+            if (a, t) != late:
+                report(a, t)
+        res = rc.run(t, cfg, clock=lambda t=t: t, wait=False)
+        if late is not None and t == late[1]:
+            report(late[0], t)  # it comes after all
+        for c in res.commands:
+            out["first_cell"][(c.agv_id, t)] = (c.waypoints[0].cell, agvs[c.agv_id].cell)
+            ok, why = agvs[c.agv_id].on_command(c, t)
+            if not ok and "not newer" not in why:
+                out["refused"].append((t, c.agv_id, why))
+            report(c.agv_id, t)
+        for a in ids:
+            if agvs[a].cell == goal[a] and agvs[a].target is None:
+                out["arrived"].setdefault(a, t)
+            else:
+                out["arrived"].pop(a, None)
+    return out
+
+
+@pytest.mark.parametrize("late", [("a0", 5.0), ("a1", 5.0), ("a2", 3.0)])
+def test_a_late_state_with_coordination_rules_plans_the_agv_where_its_command_put_it(
+        tmp_path, late):
+    """With the coordination rules on (AGVs on task routes), an AGV whose state of the
+    instant has not come is planned where its last command has taken it, not at the cell it
+    last reported: such a plan was refused by the vehicle, which then stopped for good (the
+    ROS one-shot on a grid map under CPU load)."""
+    base = _grid_lockstep(tmp_path, None)
+    assert not base["refused"] and len(base["arrived"]) == len(GRID_PAIRS)
+    run = _grid_lockstep(tmp_path, late)
+    planned, actual = run["first_cell"][late]
+    assert planned == actual
+    assert not run["refused"], run["refused"][:3]
+    assert len(run["arrived"]) == len(GRID_PAIRS), run["arrived"]
+
+
+def test_a_lockstep_cycle_waits_for_a_late_state_while_the_clock_stands(paper_plant,
+                                                                         paper_cells):
+    """The short state wait (a tenth of the period) is for a clock that runs on; while the
+    clock stands still (lockstep: it waits for this cycle), the cycle waits up to
+    state_sync_timeout_s, so that the plan does not depend on wall-clock timing."""
+    import threading
+    import time
+
+    cfg, fm, rc, agvs = _setup(paper_plant, paper_cells, state_sync_timeout_s=5.0)
+    ids = list(agvs)
+
+    def report(a, t):
+        st = agvs[a].update(t)
+        fm.report_state(StateReport(a, t, st.x, st.y, st.speed_mps, st.status), now_s=t)
+
+    for a in ids:
+        report(a, 0.0)
+    for a in ids[1:]:
+        report(a, 1.0)
+    late = threading.Timer(1.0, report, (ids[0], 1.0))  # after the short wait (0.3 s)
+    late.start()
+    t0 = time.monotonic()
+    res = rc.run(1.0, cfg, clock=lambda: 1.0)
+    late.join()
+    assert res.synced and time.monotonic() - t0 >= 0.9
+    assert not any("did not arrive" in n for n in res.notes)
+    # a clock that runs on: the short wait only
+    cfg, fm, rc, agvs = _setup(paper_plant, paper_cells, state_sync_timeout_s=5.0)
+    for a in ids:
+        report(a, 0.0)
+    t0 = time.monotonic()
+    res = rc.run(1.0, cfg, clock=lambda: 1.0 + (time.monotonic() - t0))
+    assert not res.synced and time.monotonic() - t0 < 4.0

@@ -241,8 +241,11 @@ class FleetManager:
                               if v.agv_id in stale or v.path is None)
             snap = self.coordinator.snapshot(cycle, now_s, fixed)
             # loop routes are never re-routed: their entries stay the tracker's (which
-            # predicts a lagging AGV along its last command)
-            keep = fixed | {i for i, v in enumerate(self.vehicles) if v.loop}
+            # predicts a lagging AGV along its last command); so do those of AGVs whose
+            # state is older than the instant and whose command has taken them on since:
+            # the rules start each entry at the cell last reported, where it no longer is
+            keep = fixed | {i for i, v in enumerate(self.vehicles)
+                            if v.loop or base.snapshot.agvs[i].cell != v.cell}
         entries = tuple(base.snapshot.agvs[i] if i in keep else a
                         for i, a in enumerate(snap.agvs))
         return self._kept_clear(self._ghosts(replace(base, snapshot=self._blocks(

@@ -73,7 +73,8 @@ PLANNER_PARAMS: tuple[ParamSpec, ...] = (
               "after its cycle instant is not published: the AGVs have moved on and keep "
               "their previous commands", "float", (0.0, 600.0), read_only=False),
     ParamSpec("state_sync_timeout_s", 0.5, "at a cycle, wait up to this (wall s; at most "
-              "a tenth of period_s) for every live AGV's state of that instant", "float",
+              "a tenth of period_s unless the clock stands still: lockstep) for every live "
+              "AGV's state of that instant", "float",
               (0.0, 10.0), read_only=False),
     ParamSpec("plan_ahead_s", 1.0, "when the clock runs on while the cycle plans (wall "
               "clock, AGVs reporting on their own), plan for this much after the cycle's "

@@ -6,6 +6,8 @@ At the cycle's instant ``due`` (the timer's):
 1. Wait for the live AGVs' states of that instant, at most ``state_sync_timeout_s`` and never
    more than STATE_WAIT_SHARE of the period: a slow reporter never holds the cycle back. Once
    cycles plan ahead (the clock runs on), not at all: the plan is from predictions anyway.
+   While the clock stands still (lockstep), up to ``state_sync_timeout_s`` in all: plant time
+   waits too, and a lockstep run stays the same run however loaded the machine.
 2. Choose the plan's instant. When the clock has stood still while waiting (a lockstep
    simulated clock: nothing moves while the planner plans) it is ``due`` itself. Otherwise
    the AGVs drive on while the planner plans, so the plan is for ``plan_ahead_s`` later (more
@@ -26,6 +28,7 @@ At the cycle's instant ``due`` (the timer's):
 from __future__ import annotations
 
 import math
+import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -42,6 +45,9 @@ PUBLISH_MARGIN_S = 0.05
 #: sent) plus this, for the commands to reach the AGVs (s)
 LEAD_WINDOW = 10
 DELIVERY_MARGIN_S = 0.3
+#: while the clock stands still (lockstep), the state wait goes on in slices of this (wall
+#: s), each ending with a look at the clock
+STILL_CLOCK_SLICE_S = 0.05
 #: a solve is never given less than this (wall s); a plan that then comes too late is not
 #: handed out, and the AGVs keep their commands
 MIN_DEADLINE_S = 0.05
@@ -114,6 +120,9 @@ class ReportCycle:
             wait_s = 0.0
         if wait and wait_s > 0:
             synced = m.tracker.wait_fresh(due_s, cfg.stale_after_s, wait_s)
+            if not synced and clock() - due_s <= EPS_T:  # lockstep: plant time waits too
+                synced = self._wait_while_clock_stands(due_s, cfg, clock, wait_s)
+                wait_s = max(wait_s, cfg.state_sync_timeout_s)
         t = self.instant(due_s, clock(), cfg)
         self._last_instant = t
         ahead = t > due_s + EPS_T
@@ -156,6 +165,24 @@ class ReportCycle:
         m.hand_out(out.plan, cmds)
         res.commands = cmds
         return res
+
+    def _wait_while_clock_stands(self, due_s: float, cfg: PlannerNodeConfig,
+                                 clock: Callable[[], float], waited_s: float) -> bool:
+        """After the short wait: while the clock still reads ``due_s`` (a lockstep clock,
+        which stands still until this cycle's status is out: waiting costs no plant time),
+        go on waiting for the states of ``due_s``, up to ``state_sync_timeout_s`` in all.
+        Planning without one would start that AGV where its older state and command put it
+        (a plan that depends on wall-clock timing: the lockstep run would not be the same
+        run every time). True when every live AGV's state for ``due_s`` came."""
+        end = time.monotonic() + cfg.state_sync_timeout_s - waited_s
+        while clock() - due_s <= EPS_T:
+            left = end - time.monotonic()
+            if left <= 0:
+                return False
+            if self.manager.tracker.wait_fresh(due_s, cfg.stale_after_s,
+                                               min(left, STILL_CLOCK_SLICE_S)):
+                return True
+        return False
 
     def handed_out(self, res: CycleResult, now_s: float) -> None:
         """The host has sent ``res``'s commands at ``now_s`` (node clock): later cycles plan

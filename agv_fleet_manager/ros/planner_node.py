@@ -296,14 +296,16 @@ class PlannerNode(Node):
             self._wake.clear()
             if self._stop.is_set():  # woken by close()
                 return
+            due = self._due
             try:
-                self._run_cycle(self._due)
+                self._run_cycle(due)
             except Exception as exc:  # keep planning; say what went wrong
                 if self._stop.is_set() or not self.context.ok():
                     return  # shutting down
                 self.get_logger().error(f"planning cycle failed: {type(exc).__name__}: {exc}")
             finally:
-                self._busy.clear()
+                if self._due == due:  # else the next cycle is due already (see _publish_status)
+                    self._busy.clear()
 
     def _unknown_topics(self) -> list[InputProblem]:
         ids = []
@@ -368,6 +370,9 @@ class PlannerNode(Node):
     def _publish_status(self, stamp_s, cycle, backend, solve_s, objective, feasible, fallback,
                         working_rate, agv_count, stale, message, requested="",
                         problems=(), inputs=(), instant_s=0.0) -> None:
+        if cycle > 0:  # the cycle's last step: idle before the status lets a lockstep clock
+            # advance, else the next instant's timer found the cycle busy and skipped it
+            self._busy.clear()
         self._status_pub.publish(convert.status_msg(
             stamp_s=stamp_s, cycle=cycle, backend=backend, solve_time_s=solve_s,
             objective=objective, feasible=feasible, fallback=fallback,

@@ -21,7 +21,7 @@ planner:
     off_plant_tolerance_m: 0.5   # farther than this from every lane cell is off the plant, m
     command_validity_s: 0.0      # RouteCommand.valid_for, s; 0 = the horizon
     late_tolerance_s: 0.25       # a plan later than this (s) is dropped; AGVs keep the last one
-    state_sync_timeout_s: 0.5    # wait (wall s, at most a tenth of period_s) for the AGVs' states of the cycle instant
+    state_sync_timeout_s: 0.5    # wait (wall s, at most a tenth of period_s unless the clock stands still: lockstep) for the AGVs' states of the cycle instant
     plan_ahead_s: 1.0            # on a running clock, plan for this much after the cycle instant, s; 0 = the instant
     # agv_ids: [agv01, agv02]    # default (unset): the plant file's fleet section
     require_all_agvs: true       # move nobody until every AGV has reported once
