@@ -17,6 +17,7 @@ import numpy as np
 from ..core.cells import CellGraph, CellId
 from ..core.routes import NoRouteError, RouteDatabase
 from ..core.types import AgvSnapshot, FleetSnapshot, PlanningConfig
+from .chain import fold, predict
 from .messages import (
     EPS_T,
     STATUS_ERROR,
@@ -28,7 +29,7 @@ from .messages import (
     check_state_report,
     command_cell_at,
 )
-from .regions import command_visits, trail, uncontrolled_region
+from .regions import trail, uncontrolled_region
 from .report_checks import FUTURE_TOLERANCE_S, check_stamp, judge_compliance, judge_duplicate
 from .vehicle import Vehicle
 
@@ -282,11 +283,11 @@ class FleetTracker:
 
         The segment that ends at the last known index counts too, on its three quarters
         nearer that index (an AGV rounded up to its next cell is still on it, or a little
-        behind by its localisation's noise), unless the way on turns back over it. Without it, a tour that
-        comes back over the same cells (a spur, a two-way aisle) passes the AGV's point
-        again later, nearer than the cell it was rounded to, and the index jumped to the way
-        back (bug B of the soak). The segments just ahead (a few horizons) are searched
-        first, then one full lap. A segment counts only within LOCATE_SLACK of a cell of
+        behind by its localisation's noise), unless the way on turns back over it. Without
+        it, a tour that comes back over the same cells (a spur, a two-way aisle) passes the
+        AGV's point again later, nearer than the cell it was rounded to, and the index
+        jumped to the way back (bug B of the soak). The segments just ahead (a few horizons)
+        are searched first, then one full lap. A segment counts only within LOCATE_SLACK of a cell of
         ``near_m`` (the distance to the nearest cell of the plant): one that merely passes
         within the tolerance of the AGV, which stands on a cell of the route further on (after
         an off-route fault), put it on the wrong cell, and every command was refused."""
@@ -371,7 +372,8 @@ class FleetTracker:
                     # says it has stopped (STATUS_ERROR: broken down, or it refused a command)
                     own = tr.bad is not None and tr.bad.kind == "non_compliant"
                     stopped = tr.bad is not None and tr.bad.kind == "agv_error"
-                    pred = None if own or stopped else self._predict(tr, now_s, anywhere=True)
+                    pred = (None if own or stopped
+                            else predict(tr, now_s, self.config, anywhere=True))
                     cell = tr.cell if pred is None else pred[1]
                     why = (f"bad input: {tr.bad}" if tr.bad is not None
                            else f"state {age:.2f} s old (> {limit:g} s)")
@@ -391,7 +393,7 @@ class FleetTracker:
                     continue
                 index = tr.index
                 if age > EPS_T:  # lagging (not stale): where its command has taken it by now
-                    pred = self._predict(tr, now_s)
+                    pred = predict(tr, now_s, self.config)
                     if pred is not None:
                         index = pred[0]
                         behind = trail(tr, now_s, self.config.dt_s, pred[1])
@@ -425,70 +427,9 @@ class FleetTracker:
                     tr.command = c
                     kept = tr.commands + (c,)
                     while len(kept) > COMMAND_HISTORY:  # fold the oldest into the chain
-                        self._fold(tr, kept[0], kept[1:])
+                        fold(tr, kept[0], kept[1:])
                         kept = kept[1:]
                     tr.commands = kept
-
-    def _predict(self, tr: Vehicle, now_s: float, anywhere: bool = False
-                 ) -> tuple[int | None, CellId] | None:
-        """(path index, cell) of an AGV at ``now_s`` whose last state is older: under the
-        command protocol it follows its commands (each new one goes on from where the one
-        before put it), and stops at the last one's expiry. None when its state does not
-        show it following the command then in force, or when the last command does not go
-        on from that one (then it stands where it was seen). ``anywhere``: also when the
-        cell is not ahead on its task path (index None)."""
-        cmd = tr.command
-        if (cmd is None or not cmd.waypoints or (tr.followed is None and not tr.idle_seen)
-                or tr.chain_broken):
-            return None
-        then = tr.chain if tr.chain is not None else tr.followed
-        for k, c in enumerate(tr.commands):
-            ok, then = self._chain_step(tr, then, c, tr.commands[k + 1:])
-            if not ok:
-                return None
-        c_now = command_cell_at(cmd, now_s)
-        if c_now is None or c_now == tr.cell:
-            return None
-        if tr.path is not None:
-            for k in range(1, 2 * (self.config.horizon_steps + 1) + int(
-                    (now_s - tr.stamp_s) / self.config.dt_s)):
-                if tr.cell_at(tr.index + k) == c_now:
-                    return tr.index + k, c_now
-        return (None, c_now) if anywhere else None
-
-    @staticmethod
-    def _chain_step(tr: Vehicle, then: CommandSpec | None, c: CommandSpec,
-                    later: Sequence[CommandSpec]) -> tuple[bool, CommandSpec | None]:
-        """One step along the chain of commands since ``tr``'s newest state, from ``then``
-        (the chain's last command; None: it stood where it was seen) to ``c`` (``later``:
-        the commands sent after ``c``): (False, None) when ``c`` does not go on from where
-        ``then`` put the AGV, else (True, the chain's last command). A command that began
-        at or before that state, or was replaced before it began, is passed over."""
-        # (with no command in force at its state, every command sent since counts; those
-        # already known then all begin after it)
-        since = tr.followed.waypoints[0].stamp_s if tr.followed is not None else -math.inf
-        t0 = c.waypoints[0].stamp_s if c.waypoints else -math.inf
-        if (c is then or t0 <= since + EPS_T
-                or any((d.waypoints[0].stamp_s if d.waypoints else -math.inf) <= t0 + EPS_T
-                       for d in later)):
-            return True, then
-        was = command_cell_at(then, t0) if then is not None else tr.cell
-        return (True, c) if was == c.waypoints[0].cell else (False, None)
-
-    def _fold(self, tr: Vehicle, c: CommandSpec, later: Sequence[CommandSpec]) -> None:
-        """``c`` leaves ``tr``'s command history: take it into the chain (bug A of the soak:
-        with only the history, a silent AGV five commands on was planned back at its last
-        reported cell, where it no longer was)."""
-        if tr.chain_broken or (tr.followed is None and not tr.idle_seen):
-            return
-        ok, then = self._chain_step(tr, tr.chain if tr.chain is not None else tr.followed,
-                                    c, later)
-        if not ok:
-            tr.chain, tr.chain_broken, tr.chain_cells = None, True, {}
-        elif then is c:  # followed until the next command began: its trail
-            tr.chain = c
-            for cell, t in command_visits(c, later, math.inf):
-                tr.chain_cells[cell] = max(t, tr.chain_cells.get(cell, -math.inf))
 
     def task_done(self, agv_id: str) -> bool:
         """The AGV's task path has ended (a non-loop task) and it is at its last cell."""
