@@ -332,26 +332,48 @@ def _node_load(results: Path) -> list[str]:
 
 
 def _soak(results: Path) -> list[str]:
-    """Section "Soak" from soak.json (benchmarks/soak.py), as the script summarises it."""
+    """Section "Soak" from soak.json (``benchmarks/soak.py --out``: ``totals`` over its runs)
+    and soak_meta.json (the commit it ran on and notes)."""
     f = results / "soak.json"
     if not f.exists():
         return []
     d = json.loads(f.read_text())
-    t = d.get("total", d)
+    t = d.get("totals", {})
+    meta_f = results / "soak_meta.json"
+    meta = json.loads(meta_f.read_text()) if meta_f.exists() else {}
     L = ["## Soak: randomised plants, fleets and faults (issue 15)", "",
-         d.get("description", "In-process, simulated clock: the planner node's cycle "
-               "(`control/report_cycle.py`) against the AGV emulator with faults; safety "
-               "from the emulator's independent check of the true bodies."), "",
-         "| runs | AGV-steps | simulated s | cycles | collisions | separation breaches | "
-         "unresolved deadlocks | stall episodes resolved | plans not published | wall s |",
-         "|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|"]
+         "In-process, on a simulated clock: the planner node's cycle "
+         "(`control/report_cycle.py`) against the AGV emulator (MockAgv motion, each AGV "
+         "reporting at its own rate, 0.2-50 Hz) with faults, on randomised plants, fleets and "
+         "solvers; safety from the emulator's independent check of the true bodies at 10 Hz. "
+         "*Under command*: neither AGV under a motion or identity fault (nor within 10 s "
+         "after one), the planner's responsibility; *fault-driven*: the others. An "
+         "unresolved deadlock is an AGV with a task that has not moved for the last stall "
+         "window of a run with no fault of its own; *flagged*: the planner reports it "
+         "(stale, bad input, non-compliant).", "",
+         "| runs | AGV-steps | simulated s | cycles | faults | collisions under command "
+         "(fault-driven) | separation breaches under command | unresolved deadlocks "
+         "(+flagged) | stalls resolved | plans not published | crashes | wall s |",
+         "|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|"]
+    driven = t.get("collisions", 0) - t.get("collisions_under_command", 0)
     L.append(f"| {t.get('runs')} | {t.get('agv_steps')} | {t.get('simulated_s')} | "
-             f"{t.get('cycles')} | {t.get('collisions')} | {t.get('separation_breaches')} | "
-             f"{t.get('unresolved_deadlocks')} | {t.get('stalls_resolved')} | "
-             f"{t.get('not_published')} | {t.get('wall_s')} |")
-    if d.get("notes"):
-        L += [""] + [f"- {n}" for n in d["notes"]]
-    L += ["", f"- command: `{d.get('command', '.venv/bin/python benchmarks/soak.py')}`"]
+             f"{t.get('cycles')} | {t.get('faults_injected')} | "
+             f"{t.get('collisions_under_command')} ({driven}) | "
+             f"{t.get('separation_breaches_under_command')} | "
+             f"{t.get('unresolved_deadlocks')} (+{t.get('stuck_flagged_at_end')}) | "
+             f"{t.get('stalls_resolved')} | {t.get('not_published')} | {t.get('crashes')} | "
+             f"{round(d.get('wall_s', 0))} |")
+    for key, what in (("seeds_with_collisions_under_command", "collisions under command"),
+                      ("seeds_with_unresolved_deadlocks", "unresolved deadlocks")):
+        if t.get(key):
+            L.append(f"\n- runs with {what} (`--replay` them): "
+                     + ", ".join(str(x) for x in t[key]))
+    if meta.get("notes"):
+        L += [""] + [f"- {n}" for n in meta["notes"]]
+    L += ["", f"- command: `{d.get('command', '.venv/bin/python benchmarks/soak.py')}`"
+          + (f" at {meta['commit']}" if meta.get("commit") else "")
+          + (f"; {d['machine'].get('cpu_count')} CPUs, Python {d['machine'].get('python')}"
+             if isinstance(d.get("machine"), dict) else "")]
     return L + [""]
 
 
