@@ -10,7 +10,9 @@ prints; never fails on a number.
 Per case: a generated warehouse with about 12 aisle nodes per AGV
 (:func:`agv_fleet_manager.core.generators.warehouse_plant`, as ``benchmarks/scale.py``)
 written to a temporary plant file, the AGVs 2 m apart, each with one far goal (a station
-added at it) sent by the ``task_dispatcher`` (mode ``goals``); ``agv_emulator`` processes
+added at it) sent by the ``task_dispatcher`` (mode ``goals``; ``--task-via service``, the
+default: answered batches to ``/planner/submit_tasks``; a planner busy with a thousand
+reporting AGVs takes one ``/tasks`` sample per round of its callbacks); ``agv_emulator`` processes
 (``--agvs-per-process`` AGVs each, random phases, 10 % jitter); the planner with
 ``--solver``, ``--period`` and the ``-p`` parameters. After a warm-up (every AGV has its task,
 or ``--warmup`` s) the emulators' counters are reset and the run is measured for
@@ -61,8 +63,11 @@ def parse_args(argv=None):
     ap.add_argument("-p", dest="params", action="append", default=[], metavar="NAME=VALUE",
                     help="more planner parameters (repeatable)")
     ap.add_argument("--agvs-per-process", type=int, default=250)
-    ap.add_argument("--task-rate", type=float, default=25.0, help="tasks sent per s (the "
-                    "dispatcher's send_rate_hz; /tasks keeps 100)")
+    ap.add_argument("--task-rate", type=float, default=25.0, help="tasks sent per s with "
+                    "--task-via topic (the dispatcher's send_rate_hz; /tasks keeps 100)")
+    ap.add_argument("--task-via", choices=("service", "topic"), default="service",
+                    help="the dispatcher's 'via': answered batches of 100 to "
+                    "/planner/submit_tasks, or /tasks")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--profile", action="store_true", help="py-spy the planner")
     ap.add_argument("--profile-rate", type=int, default=50, help="py-spy samples per s")
@@ -106,7 +111,7 @@ def start(a, n: int, hz: float, tmp: Path, fleet, env) -> tuple[list, object]:
             pipe=True))
     f = parts.params_file(tmp / "task_dispatcher.yaml", "task_dispatcher", {
         "plant_file": str(plant), "mode": "goals", "goals": [f"{x}={goals[x]}" for x in ids],
-        "wait_for_subscribers": 1, "send_rate_hz": a.task_rate})
+        "wait_for_subscribers": 1, "send_rate_hz": a.task_rate, "via": a.task_via})
     fleet.start("task_dispatcher", ros_env.node_command(
         "task_dispatcher_node", "--params-file", str(f)), env)
     f = parts.params_file(tmp / "planner.yaml", "planner", planner)

@@ -98,3 +98,23 @@ def test_cancel_answers_for_a_queued_order_and_an_unknown_id(planner, tmp_path):
     assert "no-such-task" in cancels["no-such-task"]["reason"]
     heard = [(x["task_id"], x["state"]) for x in lines if x["event"] == "status"]
     assert ("can00001", "cancelled") in heard
+
+
+def test_the_dispatcher_submits_one_shot_tasks_through_the_service(planner, tmp_path):
+    """``task_dispatcher`` mode goals with ``via: service``: its tasks go in answered
+    batches to ``/planner/submit_tasks`` (a planner busy with a thousand reporting AGVs takes
+    one ``/tasks`` sample per round of its callbacks: node_load's 1000-AGV intake), and it
+    says how many were answered, by state."""
+    env, fleet = planner
+    goals = [f"agv{k:02d}=dock{1 + k % 4}" for k in range(1, 11)]
+    proc = fleet.start("dispatcher_svc", ros_env.node_command(
+        "task_dispatcher_node", *processes.ros_params(
+            plant_file=str(PAPER), mode="goals", goals=goals, via="service", batch=3,
+            match_timeout_s=60.0)), env)
+    end, said = time.monotonic() + 90.0, ""
+    while time.monotonic() < end and not said:  # bounded: 90 s
+        said = next((x for x in proc.log.read_text(errors="replace").splitlines()
+                     if "one-shot tasks in" in x), "")
+        time.sleep(0.5)
+    assert said, processes.log_tail(proc.log)
+    assert "submitted 10 one-shot tasks" in said and "{'accepted': 10}" in said, said

@@ -59,6 +59,11 @@ DISPATCHER_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("send_rate_hz", 10.0, "mode 'goals': tasks sent per second of wall time at most "
               "(a planner adopts one in tens of ms on a large grid, and the topic queues only "
               "100); 0: all at once", "float", (0.0, 100000.0)),
+    ParamSpec("via", "topic", "mode 'goals': 'topic' (/tasks) or 'service' "
+              "(/planner/submit_tasks in batches of 'batch', each answered: a planner busy "
+              "with many AGVs takes one /tasks sample per round of its callbacks, one batch "
+              "per call)", "str"),
+    ParamSpec("batch", 100, "mode 'goals' via 'service': tasks per call", "int", (1, 100000)),
     ParamSpec("arrival_tolerance_m", 0.3, "an AGV this close to its station has arrived (m)",
               "float", (0.001, 100.0)),
     ParamSpec("agv_topic_prefix", "/agv", "topics are <prefix>/<id>/state", "str"),
@@ -210,6 +215,8 @@ class DispatcherConfig:
     wait_for_subscribers: int = 0
     match_timeout_s: float = 120.0
     send_rate_hz: float = 10.0
+    via: str = "topic"  # mode 'goals': 'topic' or 'service'
+    batch: int = 100
 
 
 DISPATCH_MODES = ("loops", "random", "goals")
@@ -222,6 +229,8 @@ def dispatcher_config_from_params(values: Mapping[str, Any],
     if p["mode"] not in DISPATCH_MODES:
         raise ValueError(f"parameter 'mode' = {p['mode']!r}; use 'loops' or 'random' or "
                          "'goals'")
+    if p["via"] not in ("topic", "service"):
+        raise ValueError(f"parameter 'via' = {p['via']!r}; use 'topic' or 'service'")
     goals = parse_goals(p["goals"])
     if p["mode"] == "goals":
         if not goals:
@@ -241,7 +250,7 @@ def dispatcher_config_from_params(values: Mapping[str, Any],
     return DispatcherConfig(p["plant_file"], p["mode"], p["seed"], ids,
                             p["arrival_tolerance_m"], p["agv_topic_prefix"].rstrip("/"),
                             goals, p["wait_for_subscribers"], p["match_timeout_s"],
-                            p["send_rate_hz"])
+                            p["send_rate_hz"], p["via"], p["batch"])
 
 
 @dataclass(frozen=True)
