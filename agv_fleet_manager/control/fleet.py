@@ -33,6 +33,7 @@ from ..core.blocks import find_blocks
 from ..core.cells import CellGraph
 from ..core.routes import RouteDatabase
 from ..core.types import AgvSnapshot, FleetSnapshot, Plan, PlanningConfig
+from .block_view import block_view
 from .blocks import BlockAllocation, BlockTable
 from .coordination import Coordinator
 from .cycle import CycleOutcome, PlanningCycle
@@ -315,58 +316,8 @@ class FleetManager:
 
     def _block_view(self, snap: FleetSnapshot, n: int, table: BlockTable | None = None
                     ) -> list[AgvSnapshot]:
-        """Each AGV as the block table sees it: its route ``n`` cells ahead from where the
-        snapshot's path starts it (also a lagging AGV's, predicted further along it), and on
-        (``table``: at most one more lap) until the run of blocks it is in or about to enter
-        has ended: its route then goes ``run_gap_cells`` + the separation + 1 cells outside
-        every block. A run of several blocks, or one the route turns back in (a tour to a
-        station at the far end of an aisle and back), is longer than ``n``: seen only in
-        part, the AGV's visit looked like a pass, a follower was granted the aisle behind
-        it, and the two met head-on there for good (soak seed 173879092)."""
-        tail = table.run_gap_cells + table.sep + 1 if table is not None else 0
-        block_of = table.map.block_of if table is not None else None
-        seen = []
-        for a in snap.agvs:
-            i = self.by_id.get(a.agv_id)
-            v = self.vehicles[i] if i is not None else None
-            k = len(a.path_ahead)
-            j = (self._route_offset(v, a.path_ahead) if v is not None and a.active and k > 1
-                 else None)
-            if j is not None:
-                ahead: list[int] = []
-                want = max(n, k)
-                limit = want + (v.segments_ahead() + 1 if tail else 0)
-                free = 0  # cells in a row outside every block at the end of ``ahead``
-                for m in range(limit):
-                    if len(ahead) >= want and free >= tail:
-                        break
-                    c = v.cell_at(v.index + j + m)
-                    if c is None:
-                        break
-                    ahead.append(c)
-                    free = free + 1 if block_of is None or block_of[c] < 0 else 0
-                seen.append(replace(a, path_ahead=tuple(ahead), detours=(), path_gains=()))
-            else:
-                seen.append(replace(a, detours=(), path_gains=()))
-        return seen
-
-    @staticmethod
-    def _route_offset(v: Vehicle, path: Sequence[int]) -> int | None:
-        """How many cells ahead of ``v``'s route index ``path`` starts along its route (0:
-        the snapshot starts it where the tracker has it; more: a lagging AGV predicted along
-        its command, planned from a cell further on), or None when ``path`` is not its
-        route's. Soak seed 173879092: a lagging AGV's entry was judged on the snapshot's 21
-        cells only, which did not show it turning back at the end of the aisle it was in,
-        and a follower was granted the aisle behind it: a head-on conflict for good."""
-        if v.path is None:
-            return None
-        path = tuple(int(c) for c in path)
-        for j in range(v.segments_ahead() + 1):
-            if v.cell_at(v.index + j) != path[0]:
-                continue
-            if all(v.cell_at(v.index + j + m) == c for m, c in enumerate(path)):
-                return j
-        return None
+        """Each AGV as the block table sees it (:func:`.block_view.block_view`)."""
+        return block_view(snap, {v.agv_id: v for v in self.vehicles}, n, table)
 
     def plan_cycle(self, now_s: float, cycle: int, *, stale_after_s: float,
                    deadline_s: float, require_all: bool = True) -> CycleDecision:

@@ -287,10 +287,11 @@ class FleetTracker:
         it, a tour that comes back over the same cells (a spur, a two-way aisle) passes the
         AGV's point again later, nearer than the cell it was rounded to, and the index
         jumped to the way back (bug B of the soak). The segments just ahead (a few horizons)
-        are searched first, then one full lap. A segment counts only within LOCATE_SLACK of a cell of
-        ``near_m`` (the distance to the nearest cell of the plant): one that merely passes
-        within the tolerance of the AGV, which stands on a cell of the route further on (after
-        an off-route fault), put it on the wrong cell, and every command was refused."""
+        are searched first, then one full lap. A segment counts only within LOCATE_SLACK
+        of a cell of ``near_m`` (the distance to the nearest cell of the plant): one that
+        merely passes within the tolerance of the AGV, which stands on a cell of the route
+        further on (after an off-route fault), put it on the wrong cell, and every command
+        was refused."""
         xy = self.cells.xy
         n_seg = tr.segments_ahead()
         within = min(self.off_plant_tolerance_m,
