@@ -21,14 +21,20 @@ def block_view(snap: FleetSnapshot, vehicles: Mapping[str, Vehicle], n: int,
     every block. A run of several blocks, or one the route turns back in (a tour to a
     station at the far end of an aisle and back), is longer than ``n``: seen only in
     part, the AGV's visit looked like a pass, a follower was granted the aisle behind
-    it, and the two met head-on there for good (soak seed 173879092)."""
+    it, and the two met head-on there for good (soak seed 173879092). An inactive AGV (a
+    fault flagged it: an obstacle where it stands) is seen along its route too, from its cell
+    when that is its route's, so that the table keeps the grants of the run it stands in
+    (it is still parked to the table: it asks for nothing and blocks what it is near). Seen
+    as its cell only, it lost the grant of the aisle beyond the one it stood in, an AGV
+    behind it was granted that aisle, and the two waited for each other for good (soak seed
+    1418186270, grid5x4 tours)."""
     tail = table.run_gap_cells + table.sep + 1 if table is not None else 0
     block_of = table.map.block_of if table is not None else None
     seen = []
     for a in snap.agvs:
         v = vehicles.get(a.agv_id)
         k = len(a.path_ahead)
-        j = (route_offset(v, a.path_ahead) if v is not None and a.active and k > 1
+        j = (route_offset(v, a.path_ahead) if v is not None and (k > 1 or not a.active)
              else None)
         if j is not None:
             ahead: list[int] = []

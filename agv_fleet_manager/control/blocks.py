@@ -16,8 +16,12 @@ that prefix. The rules:
   same-direction followers share it. A spur is granted to one AGV at a time: an AGV that
   followed another in would stand between it and the way out (its capacity, how many it
   holds, is not how many can come out again). In both, nothing parked (an inactive AGV, or one
-  without a path) may stand within the safety distance of the cells from the block to
-  ``min_separation_cells`` past its exit: the AGV must be able to leave.
+  without a path) may stand within the safety distance of the cells from the AGV to the
+  block and on to ``min_separation_cells`` past its exit: the AGV must be able to reach the
+  block and to leave it; and another AGV ahead of it on the same way into the block goes
+  first. (Otherwise a grant to the one behind, which asked first while the one ahead was
+  parked by a fault, holds the block against the one ahead, and the one behind cannot pass
+  it: soak seed 813429542, a spur on tour routes.)
 * **Runs.** Blocks with no room between them to wait clear of both (less than
   ``BlockTable.run_gap_cells`` from one's last cell to the next one's first) are one *run*,
   granted whole or not at all, so no AGV ever holds one block while waiting for the next.
@@ -42,9 +46,15 @@ grants. Every AGV found inside a block becomes its holder as if granted (listed 
 :attr:`BlockAllocation.found_inside`). If those inside cannot all finish (opposite ways in an
 aisle, more than its capacity, one going into a spur past one coming out), the block is
 reported in :attr:`BlockAllocation.conflicts` and granted to nobody new until enough of them
-have left. The table never takes a grant back and never offers an AGV cells of a block it
-does not hold: it does not make a standoff worse, and it does not resolve one either (that is
-the job of a coordinated maneuver).
+have left. The same holds when an AGV is found inside a block later (a vehicle that drove
+past its stop line on its own: a motion fault, an uncontrolled AGV, one put back by hand).
+A grant to an AGV that has not entered its run yet is then taken back
+(:attr:`BlockAllocation.withdrawn`): it waits at the stop line like any new request, instead
+of following into a block whose holders cannot all finish (soak seed 872745308: an AGV that
+ignored its hold drove into a spur granted to another, which then followed it in and met it
+head-on there for good). The table never takes back the grant of an AGV inside its run and
+never offers an AGV cells of a block it does not hold: it does not make a standoff worse, and
+it does not resolve one either (that is the job of a coordinated maneuver).
 
 Paths should reach ``BlockTable.lookahead_cells`` ahead: enough to see a block from where the
 AGV asks for it to ``BlockTable.run_gap_cells`` past its exit. A grant whose path
@@ -77,8 +87,9 @@ class BlockWait:
         reason: in words, naming the AGVs in the way.
         kind: ``busy`` (AGVs inside or granted go the other way, or it is full), ``yield``
             (an AGV that asked earlier for a conflicting direction goes first), ``blocked``
-            (something parked is in the way through or out), ``conflict`` (the block is in
-            conflict since a restart).
+            (something parked is in the way to it, through or out, or another AGV is ahead
+            of it on the way into it), ``conflict`` (the block is in conflict: since a
+            restart, or an AGV was found inside without a grant).
         since_cycle: the cycle in which it first asked for these blocks.
     """
 
@@ -109,12 +120,16 @@ class BlockAllocation:
         held: per AGV, the blocks it holds after this cycle (granted or found inside).
         holders: per block with holders, the AGVs holding it.
         granted: (AGV, block) granted this cycle.
-        released: (AGV, block) released this cycle (left, re-routed, or gone from the fleet).
+        released: (AGV, block) released this cycle (left, re-routed, gone from the fleet, or
+            withdrawn).
         found_inside: (AGV, block) found inside without a grant and entered as holders.
         waits: AGVs refused this cycle, and why.
         conflicts: blocks whose holders cannot all finish; nobody new is granted them.
         unchecked_exits: AGVs granted this cycle whose path ends before the cells past the
             block's exit could be checked (the path is shorter than ``lookahead_cells``).
+        withdrawn: (AGV, block) grants taken back this cycle (also in ``released``) from AGVs
+            that had not entered their run yet, because a block of it is in conflict (module
+            docstring, Starting with AGVs already inside).
     """
 
     cycle: int
@@ -127,6 +142,7 @@ class BlockAllocation:
     waits: Mapping[AgvId, BlockWait]
     conflicts: tuple[BlockConflict, ...]
     unchecked_exits: tuple[AgvId, ...]
+    withdrawn: tuple[tuple[AgvId, BlockId], ...] = ()
 
     def prefix(self, agv_id: AgvId, path: Sequence[CellId]) -> tuple[CellId, ...]:
         """The part of ``path`` that ``agv_id`` may be offered."""
@@ -258,6 +274,10 @@ class BlockTable:
             for b in sorted(self._held[v.agv_id]):
                 holders.setdefault(b, {})[v.agv_id] = v.first[b]
         conflicts = self._conflicts(holders)
+        withdrawn = self._withdraw(views, holders, conflicts)
+        if withdrawn:
+            released.extend(withdrawn)
+            conflicts = self._conflicts(holders)
         conflicted = {c.block_id: c.reason for c in conflicts}
         granted, waits, unchecked = self._serve(views, holders, conflicted, priority)
         allowed = {v.agv_id: self._allowed(v) for v in views}
@@ -272,6 +292,7 @@ class BlockTable:
             waits=waits,
             conflicts=tuple(conflicts),
             unchecked_exits=tuple(unchecked),
+            withdrawn=tuple(withdrawn),
         )
 
     def _release(self, views: list[_View]) -> list[tuple[AgvId, BlockId]]:
@@ -310,6 +331,27 @@ class BlockTable:
                 found.append((v.agv_id, v.runs[0][0].block_id))
         return found
 
+    def _withdraw(self, views: list[_View], holders: dict[BlockId, dict[AgvId, Visit]],
+                  conflicts: list[BlockConflict]) -> list[tuple[AgvId, BlockId]]:
+        """Take back every grant of each holder of a block in conflict that is not inside its
+        run yet (module docstring, Starting with AGVs already inside): it asks again, and waits.
+
+        Returns:
+            The (AGV, block) grants taken back; ``holders`` is updated.
+        """
+        by_id = {v.agv_id: v for v in views}
+        out: list[tuple[AgvId, BlockId]] = []
+        for c in conflicts:
+            for aid in c.agv_ids:
+                v = by_id[aid]
+                if v.inside or not self._held[aid]:
+                    continue
+                for b in sorted(self._held[aid]):
+                    holders.get(b, {}).pop(aid, None)
+                    out.append((aid, b))
+                self._held[aid].clear()
+        return out
+
     def _conflicts(self, holders: dict[BlockId, dict[AgvId, Visit]]) -> list[BlockConflict]:
         """Blocks whose holders' visits conflict (too many, or meeting head-on), by block."""
         conflicts = []
@@ -343,9 +385,11 @@ class BlockTable:
         rank = {aid: k for k, aid in enumerate(priority)}
         blocked_by = np.full(self.cells.num_cells, -1, dtype=np.int64)
         ptr, idx = self._near
-        for v in reversed(views):  # the first parked AGV in snapshot order names a cell
+        standing = np.full(self.cells.num_cells, -1, dtype=np.int64)
+        for v in reversed(views):  # the first (parked) AGV in snapshot order names a cell
+            c = v.path[0]
+            standing[c] = v.index
             if v.parked:
-                c = v.path[0]
                 blocked_by[idx[ptr[c] : ptr[c + 1]]] = v.index
         requests = []
         for v in views:
@@ -367,7 +411,8 @@ class BlockTable:
         waits: dict[AgvId, BlockWait] = {}
         unchecked: list[AgvId] = []
         for since, _, _, v, missing, stop in requests:
-            refusal = self._refusal(v, missing, holders, conflicted, pending, blocked_by, views)
+            refusal = self._refusal(v, missing, holders, conflicted, pending, blocked_by,
+                                    standing, views)
             if refusal is None:
                 for m in missing:
                     self._held[v.agv_id].add(m.block_id)
@@ -391,7 +436,8 @@ class BlockTable:
     def _refusal(self, v: _View, missing: list[Visit],
                  holders: dict[BlockId, dict[AgvId, Visit]], conflicted: dict[BlockId, str],
                  pending: dict[BlockId, list[tuple[AgvId, Visit, int]]],
-                 blocked_by: np.ndarray, views: list[_View]) -> tuple[str, WaitKind] | None:
+                 blocked_by: np.ndarray, standing: np.ndarray,
+                 views: list[_View]) -> tuple[str, WaitKind] | None:
         """Why ``v`` cannot have the blocks ``missing`` now, or None."""
         for m in missing:
             b = self.blocks[m.block_id]
@@ -413,14 +459,24 @@ class BlockTable:
             if why is not None:
                 return f"{b.name} is busy: {why}", "busy"
         lo = missing[0].first
+        names = ", ".join(self.blocks[m.block_id].name for m in missing)
+        for k in range(1, lo):  # an AGV ahead on the same way into the same block
+            who = int(standing[v.path[k]])
+            if who < 0 or who == v.index or views[who].parked:  # parked: below
+                continue
+            w = views[who]
+            if any(m.block_id in w.first and w.first[m.block_id].first == m.first - k
+                   and w.agv_id not in holders.get(m.block_id, {}) for m in missing):
+                return (f"{w.agv_id}, at cell {w.path[0]}, is ahead of it on the way into "
+                        f"{names} and goes first", "blocked")
         hi = min(len(v.path) - 1, v.runs[0][-1].last + 1 + self.sep)
-        for k in range(lo, hi + 1):
+        for k in range(1, hi + 1):
             who = int(blocked_by[v.path[k]])
             if who >= 0 and who != v.index:
-                names = ", ".join(self.blocks[m.block_id].name for m in missing)
+                way = "to" if k < lo else "through and out of"
                 return (f"{views[who].agv_id}, parked at cell {views[who].path[0]}, is within "
-                        f"the safety distance of cell {v.path[k]} on the way through and out "
-                        f"of {names}", "blocked")
+                        f"the safety distance of cell {v.path[k]} on the way {way} {names}",
+                        "blocked")
         return None
 
     def _allowed(self, v: _View) -> int:
