@@ -309,21 +309,24 @@ def _node_load(results: Path) -> list[str]:
          "from to the command's arrival. CPU: the planner's process tree during the window.",
          "",
          "| AGVs x Hz | solver | cycles (published / late / held) | AGVs commanded per "
-         "published cycle | instant p50 / p99 ms | used state p50 / p99 ms | planner CPU | "
-         "RSS MB (peak) | near misses | closest bodies m |",
-         "|---|---|---|---|--:|--:|--:|---|--:|--:|"]
+         "published cycle | instant p50 / p99 ms | used state p50 / p99 ms | DDS delivery "
+         "p50 / p99 ms | planner CPU | RSS MB (peak) | commands refused | near misses | "
+         "closest bodies m |",
+         "|---|---|---|---|--:|--:|--:|--:|---|--:|--:|--:|"]
     for r in json.loads(f.read_text()):
         c, lat = r.get("cycles", {}), r.get("latency_ms", {})
         ins, used = lat.get("instant", {}), lat.get("used_state", {})
+        dds = lat.get("dds_cb", {})
         closest = min((v["centre_m"] for v in r.get("violations", [])),
                       default=min(r.get("closest_true_pairs_m") or [float("nan")]))
         L.append(f"| {r['agvs']} x {r.get('rate_hz')} | {r.get('solver', meta.get('solver'))} "
                  f"| {c.get('seen')} ({c.get('published')} / {c.get('late')} / "
                  f"{c.get('hold')}) | {c.get('commanded_min')}..{c.get('commanded_max')} of "
                  f"{r['agvs']} | {ins.get('p50')} / {ins.get('p99')} | {used.get('p50')} / "
-                 f"{used.get('p99')} | {r.get('planner_cpu_pct')} % of a core | "
+                 f"{used.get('p99')} | {dds.get('p50')} / {dds.get('p99')} | "
+                 f"{r.get('planner_cpu_pct')} % of a core | "
                  f"{r.get('planner_rss_mb')} ({r.get('planner_hwm_mb')}) | "
-                 f"{r.get('near_misses')} | {closest} |")
+                 f"{r.get('refused')} | {r.get('near_misses')} | {closest} |")
     if meta:
         L += ["", f"Code {meta.get('commit', '?')}, {meta.get('machine', '')}.", ""]
         L += [f"- {n}" for n in meta.get("notes", [])]
