@@ -140,6 +140,20 @@ def _one_way(cells: CellGraph) -> set[int]:
             if loc.v is None or not g.has_edge(loc.v, loc.u)}
 
 
+def _off_mouths(cells: CellGraph, cands, margin_m: float) -> list[int]:
+    """``cands`` without the cells within ``margin_m`` of a node that ends a two-way lane:
+    a body put there stands in the way out of an aisle or spur that another AGV may be
+    inside (seed 1396742090: a put-back on an aisle's end node, in front of the AGV inside,
+    a deadlock the soak made)."""
+    g = cells.plant.graph
+    ends = sorted({n for u, v in g.edges if g.has_edge(v, u) for n in (u, v)})
+    cands = sorted(cands)
+    if not ends or not cands:
+        return cands
+    d, _ = cKDTree(np.array([cells.plant.xy(n) for n in ends])).query(cells.xy[cands])
+    return [c for c, dist in zip(cands, d) if dist > margin_m]
+
+
 def _usable_cells(cells: CellGraph, nodes: set) -> list[int]:
     """Cells on nodes of ``nodes`` or inside one-way lanes between two of them."""
     ok = _one_way(cells)
@@ -409,6 +423,11 @@ class Run:
         ok = cands[d >= need_m]
         return int(ok[self.rng.randrange(len(ok))]) if len(ok) else None
 
+    def _mouth_m(self) -> float:
+        """How far from a two-way lane's end a body may be put: the safety distance and a
+        cell (the block rule's stop line and separation)."""
+        return self.safety + self.cfg.planning.cell_length_m
+
     def _need_m(self, agv: str) -> float:
         """How far from every body a body may appear: what the others can drive before a
         plan that knows of it is out (its report interval + a period + plan ahead + 1 s)."""
@@ -421,8 +440,8 @@ class Run:
                "change": {k: (str(v) if isinstance(v, list) else v)
                           for k, v in change.items()}}
         if kind in ("jump", "share_id"):
-            cands = (self.world.task_cells[agv] if kind == "jump" else
-                     _one_way(self.world.cells))
+            cands = _off_mouths(self.world.cells, self.world.task_cells[agv] if kind == "jump"
+                                else _one_way(self.world.cells), self._mouth_m())
             c = self._far_cell(agv if kind == "jump" else None, cands, now,
                                self._need_m(agv))
             if c is None:
@@ -469,7 +488,8 @@ class Run:
     def _put_back(self, now: float, agv: str, why: str) -> bool:
         """Jump ``agv`` to a free cell where its task goes on, as far from every body as
         :meth:`_need_m` asks, else at least 2 m, 1 m beyond the safety distance."""
-        cands = self.world.task_cells[agv]
+        cands = (_off_mouths(self.world.cells, self.world.task_cells[agv], self._mouth_m())
+                 or self.world.task_cells[agv])
         for need in (self._need_m(agv), self.safety + 2.0, self.safety + 1.0):
             c = self._far_cell(agv, cands, now, need)
             if c is not None:
