@@ -27,6 +27,35 @@ PAPER = ROOT / "config/plants/paper_plant.yaml"
 SHARED = ROOT.parent / "shared"
 
 
+#: a MovingAI-style octile map with two rows of shelves, and (start, goal) per AGV on it: two
+#: pairs crossing it head-on and one AGV parked on its goal (the one-shot tests, in-process,
+#: by hand and through ROS nodes)
+GRID_MAP = """type octile
+height 5
+width 8
+map
+........
+.@@.@@..
+........
+.@@.@@..
+........
+"""
+GRID_PAIRS = [("0,0", "7,4"), ("7,4", "0,0"), ("0,4", "7,0"), ("7,0", "0,4"), ("3,2", "3,2")]
+
+
+def greedy_manager(plant, ids):
+    """(fleet manager with the planner's defaults and the greedy controller, cells) for
+    ``plant`` and AGVs ``ids``."""
+    from agv_fleet_manager.control.factory import make_fleet_manager, planner_controller
+    from agv_fleet_manager.control.params import planner_config_from_params
+
+    cfg = planner_config_from_params({"plant_file": plant.name, "solver": "greedy",
+                                      "agv_ids": ids}, plant.params, ids)
+    cells = CellGraph(plant, cfg.planning.cell_length_m)
+    return make_fleet_manager(cfg, plant, cells, RouteDatabase(cells),
+                              planner_controller("greedy", cfg, plant, cells)), cells
+
+
 @pytest.fixture(scope="session")
 def paper_plant():
     return load_plant(PAPER)

@@ -17,8 +17,6 @@ from __future__ import annotations
 import pytest
 
 from agv_fleet_manager.control.blocks import BlockTable
-from agv_fleet_manager.control.factory import make_fleet_manager, planner_controller
-from agv_fleet_manager.control.params import planner_config_from_params
 from agv_fleet_manager.core import (
     AgvSnapshot,
     CellGraph,
@@ -27,7 +25,8 @@ from agv_fleet_manager.core import (
     plant_from_dict,
 )
 from agv_fleet_manager.core.blocks import find_blocks
-from agv_fleet_manager.core.routes import RouteDatabase
+
+from .conftest import greedy_manager
 
 pytestmark = pytest.mark.unit
 
@@ -208,11 +207,7 @@ def _run_manager():
         "fleet": [],
     }, source="test_block_deadlocks")
     ids = ["trip"]
-    cfg = planner_config_from_params({"plant_file": "aisle_spur", "solver": "greedy",
-                                      "agv_ids": ids}, plant.params, ids)
-    cells = CellGraph(plant, cfg.planning.cell_length_m)
-    fm = make_fleet_manager(cfg, plant, cells, RouteDatabase(cells),
-                            planner_controller("greedy", cfg, plant, cells))
+    fm, cells = greedy_manager(plant, ids)
     assert fm.block_table is not None
     assert [b.name for b in fm.block_table.blocks] == ["aisle a..b", "spur b..s"]
     fm.place_on_route("trip", "trip", "w0")

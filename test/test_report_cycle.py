@@ -23,7 +23,7 @@ from agv_fleet_manager.core.routes import RouteDatabase
 from agv_fleet_manager.core.types import AgvSnapshot, FleetSnapshot
 from agv_fleet_manager.ros.mock_vehicle import MockAgv
 
-from .conftest import PAPER
+from .conftest import GRID_MAP, GRID_PAIRS, PAPER
 
 
 def _setup(paper_plant, paper_cells, **params):
@@ -159,18 +159,6 @@ def test_keep_clear_cuts_paths_towards_a_region_not_away_from_it(paper_cells, co
     assert len(b.path_ahead) < 12 and a == ahead and o == owner
 
 
-GRID = """type octile
-height 5
-width 8
-map
-........
-.@@.@@..
-........
-.@@.@@..
-........
-"""
-#: (start, goal): two pairs crossing head-on and one parked on its goal (as the ROS one-shot)
-GRID_PAIRS = [("0,0", "7,4"), ("7,4", "0,0"), ("0,4", "7,0"), ("7,0", "0,4"), ("3,2", "3,2")]
 
 
 def _grid_lockstep(tmp_path, late: tuple[str, float] | None, steps: int = 40):
@@ -182,7 +170,7 @@ def _grid_lockstep(tmp_path, late: tuple[str, float] | None, steps: int = 40):
     from agv_fleet_manager.core.plant import load_plant
     from agv_fleet_manager.ros.one_shot import write_grid_plant
 
-    (tmp_path / "g.map").write_text(GRID)
+    (tmp_path / "g.map").write_text(GRID_MAP)
     pf = write_grid_plant(tmp_path / "g.map", tmp_path / "g.yaml", [g for _, g in GRID_PAIRS])
     plant = load_plant(pf)
     ids = [f"a{k}" for k in range(len(GRID_PAIRS))]

@@ -22,7 +22,7 @@ import pytest
 from agv_fleet_manager.ros import env as ros_env
 from agv_fleet_manager.ros import one_shot, processes
 
-from .conftest import PAPER, ROOT
+from .conftest import GRID_MAP, GRID_PAIRS, PAPER, ROOT
 from .event_lines import EventLines
 
 DOMAIN = int(os.environ.get("AGV_TEST_ROS_DOMAIN_ID", 150 + os.getpid() % 80))
@@ -257,18 +257,6 @@ def test_planner_refuses_bad_parameters_at_start(child_env):
     assert "deadline_s" in r.stderr and "period_s" in r.stderr
 
 
-GRID_MAP = """type octile
-height 5
-width 8
-map
-........
-.@@.@@..
-........
-.@@.@@..
-........
-"""
-#: (start, goal) per AGV: two pairs crossing the grid head-on and one parked on its goal
-GRID_PAIRS = [("0,0", "7,4"), ("7,4", "0,0"), ("0,4", "7,0"), ("7,0", "0,4"), ("3,2", "3,2")]
 
 
 def test_one_shot_on_a_grid_map_brings_every_agv_to_its_goal(child_env, tmp_path):

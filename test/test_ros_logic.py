@@ -50,7 +50,7 @@ from agv_fleet_manager.ros.mock_vehicle import MockAgv
 from agv_fleet_manager.ros.task_feeds import RandomStationTasks, loop_tasks
 from agv_fleet_manager.sim.simulator import Simulator
 
-from .conftest import ROOT
+from .conftest import GRID_MAP, GRID_PAIRS, ROOT
 
 LOGIC_MODULES = ["config", "mock_vehicle", "task_feeds", "fleet_observer",
                  "lockstep", "env", "demo"]
@@ -706,18 +706,7 @@ def test_logic_closed_loop_matches_the_simulator(paper_plant, paper_cells, confi
 # One-shot runs on grids: goals, the dispatcher's one task per AGV, the monitor's arrivals,
 # the clock's command sync, the plant file written from a MovingAI map
 
-TINY_MAP = """type octile
-height 5
-width 8
-map
-........
-.@@.@@..
-........
-.@@.@@..
-........
-"""
-#: (start, goal) per AGV on TINY_MAP: two crossing pairs and one AGV parked on its goal
-TINY_PAIRS = [("0,0", "7,4"), ("7,4", "0,0"), ("0,4", "7,0"), ("7,0", "0,4"), ("3,2", "3,2")]
+TINY_MAP, TINY_PAIRS = GRID_MAP, GRID_PAIRS  # (conftest)
 
 
 def tiny_grid(tmp_path):

@@ -14,11 +14,10 @@ from __future__ import annotations
 
 import pytest
 
-from agv_fleet_manager.control.factory import make_fleet_manager, planner_controller
 from agv_fleet_manager.control.messages import TaskSpec
-from agv_fleet_manager.control.params import planner_config_from_params
-from agv_fleet_manager.core import AgvSnapshot, CellGraph, FleetSnapshot, plant_from_dict
-from agv_fleet_manager.core.routes import RouteDatabase
+from agv_fleet_manager.core import AgvSnapshot, FleetSnapshot, plant_from_dict
+
+from .conftest import greedy_manager
 
 pytestmark = pytest.mark.unit
 
@@ -44,11 +43,7 @@ def _manager():
         "routes": [], "fleet": [],
     }, source="test_soak_deadlocks")
     ids = ["lead", "follower"]
-    cfg = planner_config_from_params({"plant_file": "turn_back_aisle", "solver": "greedy",
-                                      "agv_ids": ids}, plant.params, ids)
-    cells = CellGraph(plant, cfg.planning.cell_length_m)
-    fm = make_fleet_manager(cfg, plant, cells, RouteDatabase(cells),
-                            planner_controller("greedy", cfg, plant, cells))
+    fm, cells = greedy_manager(plant, ids)
     assert fm.block_table is not None
     assert [b.kind for b in fm.block_table.blocks] == ["aisle"]
     # the lead turns back at b; the follower passes through the aisle to c
