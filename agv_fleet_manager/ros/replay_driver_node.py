@@ -4,7 +4,8 @@ Used by ``agv-fleet replay BAG --live`` (:func:`agv_fleet_manager.ros.live_bags.
 which starts a fresh ``planner`` node (``use_sim_time``) and this node for each planner epoch
 of the bag. Lockstep, cycle by cycle: publish the recorded tasks and AGV states the recorded
 planner had heard by that cycle (:class:`~agv_fleet_manager.bags.replay.InputFeed`; the very
-CDR bytes from the bag), then ``/clock`` = the cycle's instant, then wait (bounded) for the
+CDR bytes from the bag; each task until the planner has answered it on ``/tasks/status``),
+then ``/clock`` = the cycle's instant, then wait (bounded) for the
 planner's status of that cycle and its route commands. Each cycle is printed to stdout as one
 JSON line (``{"event": "cycle", ...}``); the parent compares and checks them. The node runs
 on wall time; it publishes ``/clock`` only at cycle instants, so the planner's timer fires
@@ -36,6 +37,8 @@ DRIVER_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("cycle_timeout_s", 30.0, "wall s to wait for one cycle's status", "float"),
     ParamSpec("command_wait_s", 2.0, "wall s to wait for a cycle's commands after its status",
               "float"),
+    ParamSpec("task_answer_s", 1.0, "wall s to wait for the planner's answer to a task before "
+              "sending it again (it answers a task it knows with its state)", "float"),
 )
 
 
@@ -47,7 +50,7 @@ def emit(event: dict) -> None:
 class ReplayDriverNode(Node):
     def __init__(self, node_name: str = "replay_driver", **kwargs):
         super().__init__(node_name, **kwargs)
-        from agv_fleet_msgs.msg import AgvState, PlannerStatus, RouteCommand, Task
+        from agv_fleet_msgs.msg import AgvState, PlannerStatus, RouteCommand, Task, TaskStatus
         from rosgraph_msgs.msg import Clock
 
         v = _node.declare(self, DRIVER_PARAMS)
@@ -69,11 +72,14 @@ class ReplayDriverNode(Node):
         self._cv = threading.Condition()
         self._status: dict[int, object] = {}
         self._cmds: dict[int, list] = {}
+        self._answered: set[str] = set()  # task ids the planner has answered
         for a in self.ids:
             self.create_subscription(RouteCommand, qos.command_topic(self.prefix, a),
                                      self._on_command, qos.command_qos())
         self.create_subscription(PlannerStatus, qos.STATUS_TOPIC, self._on_status,
                                  qos.status_qos())
+        self.create_subscription(TaskStatus, qos.TASK_STATUS_TOPIC, self._on_task_status,
+                                 qos.task_status_qos())
         self._thread = threading.Thread(target=self._run, name="replay-driver", daemon=True)
         self._thread.start()
 
@@ -82,6 +88,11 @@ class ReplayDriverNode(Node):
     def _on_status(self, m) -> None:
         with self._cv:
             self._status[int(m.cycle)] = m
+            self._cv.notify_all()
+
+    def _on_task_status(self, m) -> None:
+        with self._cv:
+            self._answered.add(m.task_id)
             self._cv.notify_all()
 
     def _on_command(self, m) -> None:
@@ -108,6 +119,29 @@ class ReplayDriverNode(Node):
             return False
         topics = [qos.command_topic(self.prefix, a) for a in self.ids] + [qos.STATUS_TOPIC]
         return all(self.count_publishers(t) >= 1 for t in topics) and 0 in self._status
+
+    def _give_tasks(self, tasks, cycle: int, t: float) -> bool:
+        """Publish the cycle's tasks and wait (bounded: ``cycle_timeout_s``) until the planner
+        has answered each: its executor may take them one by one, and a timer that fired
+        before the last would plan that AGV without its task (a replay that depends on
+        wall-clock timing). A task not answered within ``task_answer_s`` is sent again. False
+        (error emitted) when an answer does not come."""
+        v = self.v
+        end = time.monotonic() + v["cycle_timeout_s"]
+        todo = list(tasks)
+        while todo:
+            for _, _, msg in todo:
+                self._task_pub.publish(bytes(self._ts.serialize_cdr(msg, msg.__msgtype__)))
+            self._wait(lambda: all(task.task_id in self._answered for _, task, _ in todo),
+                       min(v["task_answer_s"], max(0.0, end - time.monotonic())))
+            with self._cv:
+                todo = [e for e in todo if e[1].task_id not in self._answered]
+            if todo and time.monotonic() >= end:
+                emit({"event": "error", "error": f"the planner did not answer task(s) "
+                      f"{[e[1].task_id for e in todo]} of cycle {cycle} (t = {t} s) within "
+                      f"{v['cycle_timeout_s']} s"})
+                return False
+        return True
 
     def _run(self) -> None:
         try:
@@ -138,7 +172,8 @@ class ReplayDriverNode(Node):
             tasks, states = feed.due(t, st, lambda a: held.get(a, ""))
             for _, task, msg in tasks:
                 held[task.agv_id] = task.task_id
-                self._task_pub.publish(bytes(self._ts.serialize_cdr(msg, msg.__msgtype__)))
+            if not self._give_tasks(tasks, cycle, t):
+                return
             last = None
             for _, a, r, msg in states:
                 if last is not None and r.stamp_s != last:
