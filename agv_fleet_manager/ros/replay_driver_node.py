@@ -132,7 +132,8 @@ class ReplayDriverNode(Node):
         while todo:
             for _, _, msg in todo:
                 self._task_pub.publish(bytes(self._ts.serialize_cdr(msg, msg.__msgtype__)))
-            self._wait(lambda: all(task.task_id in self._answered for _, task, _ in todo),
+            ids = [task.task_id for _, task, _ in todo]
+            self._wait(lambda ids=ids: all(i in self._answered for i in ids),
                        min(v["task_answer_s"], max(0.0, end - time.monotonic())))
             with self._cv:
                 todo = [e for e in todo if e[1].task_id not in self._answered]
@@ -170,7 +171,7 @@ class ReplayDriverNode(Node):
             if t is None:
                 continue
             tasks, states = feed.due(t, st, lambda a: held.get(a, ""))
-            for _, task, msg in tasks:
+            for _, task, _msg in tasks:
                 held[task.agv_id] = task.task_id
             if not self._give_tasks(tasks, cycle, t):
                 return
