@@ -20,9 +20,12 @@ or ``--warmup`` s) the emulators' counters are reset and the run is measured for
 
 * cycles: published, dropped as late (status fallback names ``late_tolerance_s``), held;
   commands per AGV per cycle (is every AGV commanded every cycle?);
-* latency (ms, measured in the emulators): the state a plan was built from (by its stamp in
-  the status) to that cycle's command (``used_state``), every state to the next command
-  (``every_state``), the cycle instant to the command (``instant``), DDS receipt to the
+* latency (ms, measured in the emulators): the cycle's due instant (its timer fired and its
+  states were taken: ``cycle_due_s`` in the planner's ``/diagnostics``) to that cycle's
+  command (``due``: the planner's reaction, processing and delivery); the state a plan was
+  built from (by its stamp in the status) to that cycle's command (``used_state``), every
+  state to the next command (``every_state``), the command's stamp (the last time step
+  before it was sent) to its receipt (``instant``), DDS receipt to the
   callback in the emulator (``dds_cb``);
 * the planner's CPU s (its process tree, ``/proc``) and RSS, the emulators' CPU s, the
   kernel's UDP receive-buffer drops during the window (the whole machine's);
@@ -158,7 +161,7 @@ def show(r: dict) -> None:
           f"{c['commanded_min']}..{c['commanded_max']} of {r['agvs']} AGVs")
     print(f"  commands per AGV per cycle: {r['commands_per_agv_per_cycle']:.3f} "
           f"({r['commands']} commands); AGVs never commanded: {r['never_commanded']}")
-    for k in ("used_state", "every_state", "instant", "dds_cb"):
+    for k in ("due", "used_state", "every_state", "instant", "dds_cb"):
         v = lat[k]
         print(f"  latency {k:>11}: " + (f"n {v['n']}, p50 {v['p50']}, p90 {v['p90']}, "
                                         f"p99 {v['p99']}, max {v['max']} ms" if v["n"]

@@ -215,7 +215,8 @@ def merge(reports: list[dict], statuses: list[dict], n: int) -> dict:
     pub = [s["cycle"] for s in statuses if s not in late]
     reached = [per_cycle.get(c, [0, 0])[0] for c in pub]
     names = {"used_state": "used_state_to_command", "every_state": "state_to_next_command",
-             "instant": "instant_to_command", "dds_cb": "dds_to_callback"}
+             "instant": "instant_to_command", "dds_cb": "dds_to_callback",
+             "due": "due_to_command"}
     cmds = sum(per_agv.values())
     return {
         "cycles": {"seen": len(statuses), "published": len(pub), "late": len(late),

@@ -301,29 +301,33 @@ def _node_load(results: Path) -> list[str]:
     L = ["## The planner node under load (issue 15)", "",
          "N emulated AGVs (`agv_emulator` processes, random phases, 10 % jitter) reporting at "
          "R Hz each, not in step with the planner, over loopback DDS to one real `planner` "
-         "node on wall time; a generated warehouse, one far goal per AGV. *instant*: from the "
-         "command's stamp (its first waypoint: the last time step before it was sent, where "
-         "the part of the previous command it continues begins) to its arrival at the AGV; "
-         "the plan itself is for `plan_ahead_s` (1 s) or more after the cycle's instant. "
-         "*used state*: from the stamp of the newest state of that AGV the plan was built "
-         "from to the command's arrival. CPU: the planner's process tree during the window.",
+         "node on wall time; a generated warehouse, one far goal per AGV. *due*: from the "
+         "instant the cycle's timer fired and its states were taken (`cycle_due_s` in the "
+         "planner's `/diagnostics`) to the command's DDS receipt at the AGV: the planner's "
+         "reaction (the issue's state-to-command latency). *used state*: from the stamp of "
+         "the newest state of that AGV the plan was built from to the command's arrival (it "
+         "adds the state's age when the cycle took it: up to a report interval). *instant*: "
+         "from the command's stamp (its first waypoint: the last time step before it was "
+         "sent) to its arrival. The plan itself is for `plan_ahead_s` or more after the "
+         "cycle's instant. CPU: the planner's process tree during the window.",
          "",
          "| AGVs x Hz | solver | cycles (published / late / held) | AGVs commanded per "
-         "published cycle | instant p50 / p99 ms | used state p50 / p99 ms | DDS delivery "
-         "p50 / p99 ms | planner CPU | RSS MB (peak) | commands refused | near misses | "
-         "closest bodies m |",
-         "|---|---|---|---|--:|--:|--:|--:|---|--:|--:|--:|"]
+         "published cycle | due p50 / p99 ms | used state p50 / p99 ms | instant p50 / p99 "
+         "ms | DDS delivery p50 / p99 ms | planner CPU | RSS MB (peak) | commands refused | "
+         "near misses | closest bodies m |",
+         "|---|---|---|---|--:|--:|--:|--:|--:|---|--:|--:|--:|"]
     for r in json.loads(f.read_text()):
         c, lat = r.get("cycles", {}), r.get("latency_ms", {})
         ins, used = lat.get("instant", {}), lat.get("used_state", {})
-        dds = lat.get("dds_cb", {})
+        dds, due = lat.get("dds_cb", {}), lat.get("due", {})
         closest = min((v["centre_m"] for v in r.get("violations", [])),
                       default=min(r.get("closest_true_pairs_m") or [float("nan")]))
         L.append(f"| {r['agvs']} x {r.get('rate_hz')} | {r.get('solver', meta.get('solver'))} "
                  f"| {c.get('seen')} ({c.get('published')} / {c.get('late')} / "
                  f"{c.get('hold')}) | {c.get('commanded_min')}..{c.get('commanded_max')} of "
-                 f"{r['agvs']} | {ins.get('p50')} / {ins.get('p99')} | {used.get('p50')} / "
-                 f"{used.get('p99')} | {dds.get('p50')} / {dds.get('p99')} | "
+                 f"{r['agvs']} | {due.get('p50', '-')} / {due.get('p99', '-')} | "
+                 f"{used.get('p50')} / {used.get('p99')} | {ins.get('p50')} / "
+                 f"{ins.get('p99')} | {dds.get('p50')} / {dds.get('p99')} | "
                  f"{r.get('planner_cpu_pct')} % of a core | "
                  f"{r.get('planner_rss_mb')} ({r.get('planner_hwm_mb')}) | "
                  f"{r.get('refused')} | {r.get('near_misses')} | {closest} |")

@@ -137,3 +137,27 @@ def test_a_hold_behind_the_agv_is_counted_where_it_is_asked():
     emu.on_command("agv01", hold, 0.6)
     b = emu.metrics.report(0.6)["backward"]
     assert b["count"] == 1 and b["max_m"] == pytest.approx(0.3, abs=1e-6), b
+
+
+def test_due_to_command_pairs_each_cycles_due_instant_with_its_commands_dds_receipt():
+    """The planner's reaction time: from the instant a cycle's timer fired (its diagnostics'
+    cycle_due_s) to the DDS receipt of that cycle's command, per AGV; a cycle without a due
+    instant, or an AGV without that cycle's command, gives no sample."""
+    from agv_fleet_manager.control.messages import CommandSpec, WaypointSpec
+
+    cells, emu = _emulator()
+    m = emu.metrics
+    m.reset(0.0)
+
+    def cmd(agv, plan_id, t):
+        c = emu.units[agv].vehicle.cell
+        return CommandSpec(agv, plan_id, t, (WaypointSpec(t, *map(float, cells.xy[c]), c),),
+                           3.0, True)
+
+    m.command("agv01", cmd("agv01", 1, 10.0), 10.30, (0.0, 0.0, 0.0), dds_recv_s=10.20)
+    m.command("agv02", cmd("agv02", 1, 10.0), 10.40, (0.0, 0.0, 0.0))  # no DDS stamp
+    m.command("agv01", cmd("agv01", 2, 13.0), 13.50, (0.0, 0.0, 0.0), dds_recv_s=13.45)
+    m.due(1, 10.05)
+    m.due(3, 16.0)  # no command of cycle 3 came
+    lat = m.report(20.0, samples=True)["latency_samples_s"]["due_to_command"]
+    assert sorted(lat) == pytest.approx([0.15, 0.35])  # cycle 2 has no due instant

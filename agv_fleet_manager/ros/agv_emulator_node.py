@@ -165,8 +165,13 @@ class AgvEmulatorNode(Node):
         for s in m.status:
             level = int.from_bytes(s.level, "little") if isinstance(s.level, bytes) else \
                 int(s.level)
+            values = {kv.key: kv.value for kv in s.values}
+            try:
+                self.emu.metrics.due(int(values["cycle"]), float(values["cycle_due_s"]))
+            except (KeyError, ValueError):
+                pass  # not a planner's cycle diagnostics
             self.emit({"event": "diagnostics", "name": s.name, "level": level,
-                       "message": s.message, "values": {kv.key: kv.value for kv in s.values}})
+                       "message": s.message, "values": values})
 
     # -- commands (stdin thread reads, executor thread does) ------------------------------
 

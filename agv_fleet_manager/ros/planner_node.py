@@ -331,7 +331,7 @@ class PlannerNode(Node):
             self._publish_status(t, cycle, "", 0.0, 0.0, True, "no plan: no AGV has reported "
                                  "a usable state", 0.0, 0, snap.stale,
                                  self._message(0, problems, notes), inputs=snap.inputs,
-                                 instant_s=instant)
+                                 instant_s=instant, due_s=t)
             return
         out = decision.outcome
         plan = out.plan
@@ -341,7 +341,7 @@ class PlannerNode(Node):
                                  plan.objective, True, res.not_published, 0.0,
                                  len(plan.agv_ids), snap.stale,
                                  self._message(0, problems, notes), problems=problems,
-                                 inputs=snap.inputs, instant_s=instant)
+                                 inputs=snap.inputs, instant_s=instant, due_s=t)
             return
         if out.fallback:
             self.get_logger().warning(f"cycle {cycle}: fallback: {out.fallback}")
@@ -357,7 +357,7 @@ class PlannerNode(Node):
             executed_working_rate(plan, snap.snapshot, cfg.planning.execute_steps),
             len(plan.agv_ids), snap.stale, self._message(active, problems, notes),
             requested=out.requested, problems=problems, inputs=snap.inputs,
-            instant_s=instant)
+            instant_s=instant, due_s=t)
 
     def _message(self, active: int, problems: list[InputProblem], notes: list[str]) -> str:
         parts = [f"{active} active"]
@@ -369,7 +369,7 @@ class PlannerNode(Node):
 
     def _publish_status(self, stamp_s, cycle, backend, solve_s, objective, feasible, fallback,
                         working_rate, agv_count, stale, message, requested="",
-                        problems=(), inputs=(), instant_s=0.0) -> None:
+                        problems=(), inputs=(), instant_s=0.0, due_s=None) -> None:
         if cycle > 0:  # the cycle's last step: idle before the status lets a lockstep clock
             # advance, else the next instant's timer found the cycle busy and skipped it
             self._busy.clear()
@@ -393,6 +393,8 @@ class PlannerNode(Node):
               "stale_agvs": ",".join(stale), "input_problems": len(problems),
               "input_problems_total": self.problems.total, "overruns": self._overruns,
               "working_rate": f"{working_rate:.3f}", "message": message}
+        if due_s is not None:  # when the cycle's timer fired and its states were taken
+            kv["cycle_due_s"] = f"{due_s:.6f}"
         d.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
         arr = DiagnosticArray()
         arr.header.stamp = convert.s_to_time(stamp_s)

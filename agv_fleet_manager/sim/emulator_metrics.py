@@ -6,8 +6,12 @@
 * Latencies (ms percentiles): ``used_state_to_command`` (the send time of the state a plan
   was built from, as the planner's status names it by stamp, to the receipt of that cycle's
   command: issue 15 item 5), ``state_to_next_command`` (every state's send time to the next
-  command received for that AGV), ``instant_to_command`` (the cycle instant, the command's
-  stamp, to its receipt).
+  command received for that AGV), ``instant_to_command`` (the command's stamp, the last
+  time step before it was sent, to its receipt), ``due_to_command`` (the instant the
+  cycle's timer fired and its states were taken, from the planner's ``/diagnostics``
+  ``cycle_due_s``, to that cycle's command's DDS receipt at the AGV: the planner's
+  reaction time, processing and delivery together, not the emulator's own callback
+  queue), ``dds_to_callback`` (DDS receipt to the callback).
 * Commands that put an AGV behind: ``backward`` (the command's position at its receipt lies
   behind where the AGV truly is, along its heading), ``behind_reported`` (behind the last
   pose it sent: issue 15 item 2 asks for holds at or ahead of it) and ``teleport`` (how far
@@ -80,11 +84,14 @@ class Metrics:
         self.refused = 0
         self.per_cycle: dict[int, list[int]] = defaultdict(lambda: [0, 0])  # [AGVs, holds]
         self.lat = {k: array("d") for k in ("used_state_to_command", "state_to_next_command",
-                                            "instant_to_command", "dds_to_callback")}
+                                            "instant_to_command", "dds_to_callback",
+                                            "due_to_command")}
         self._unanswered: dict[str, array] = defaultdict(lambda: array("d"))
         self._sends: dict[str, dict[int, float]] = defaultdict(dict)  # stamp us -> send s
         self._recv: dict[str, dict[int, float]] = defaultdict(dict)  # plan id -> receipt s
+        self._dds: dict[str, dict[int, float]] = defaultdict(dict)  # plan id -> DDS receipt s
         self._inputs: dict[int, tuple] = {}  # cycle -> (agvs, stamps) from the status
+        self._due: dict[int, float] = {}  # cycle -> its due instant (planner diagnostics)
         self.statuses: list[tuple] = []
         self.backward = {"count": 0, "max_m": 0.0, "holds": 0, "worst": None}
         self.behind_reported = {"count": 0, "max_m": 0.0, "holds": 0, "worst": None}
@@ -115,6 +122,7 @@ class Metrics:
         pc[0] += 1
         pc[1] += bool(cmd.hold)
         self._recv[agv][cmd.plan_id] = now_s
+        self._dds[agv][cmd.plan_id] = now_s if dds_recv_s is None else dds_recv_s
         self.lat["instant_to_command"].append(now_s - cmd.stamp_s)
         if dds_recv_s is not None:
             self.lat["dds_to_callback"].append(now_s - dds_recv_s)
@@ -180,6 +188,12 @@ class Metrics:
             if len(d) > 4096:
                 self._sends[a] = {k: s for k, s in d.items() if s >= cutoff}
 
+    def due(self, cycle: int, due_s: float) -> None:
+        """The planner's diagnostics: ``cycle``'s timer fired (its states were taken) at
+        ``due_s``; paired with that cycle's commands like the status inputs."""
+        if cycle > 0:
+            self._due[int(cycle)] = float(due_s)
+
     def _match(self, before_cycle: int | None = None) -> None:
         """Pair each status's input stamps with the state sends and that cycle's commands
         (cycles before ``before_cycle``: their commands have surely arrived)."""
@@ -192,7 +206,14 @@ class Metrics:
                 recv = self._recv.get(a, {}).get(cyc)
                 if sent is not None and recv is not None:
                     self.lat["used_state_to_command"].append(recv - sent)
-        for d in self._recv.values():
+        for cyc in sorted(self._due):
+            if before_cycle is not None and cyc >= before_cycle:
+                break
+            due = self._due.pop(cyc)
+            for d in self._dds.values():
+                if cyc in d:
+                    self.lat["due_to_command"].append(d[cyc] - due)
+        for d in (*self._recv.values(), *self._dds.values()):
             if len(d) > 64:
                 for k in sorted(d)[:-32]:
                     del d[k]
