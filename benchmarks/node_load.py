@@ -71,6 +71,10 @@ def parse_args(argv=None):
     ap.add_argument("--task-via", choices=("service", "topic"), default="service",
                     help="the dispatcher's 'via': answered batches of 100 to "
                     "/planner/submit_tasks, or /tasks")
+    ap.add_argument("--tick-hz", type=float, default=0.0,
+                    help="the emulators' send timer (Hz); 0: 10 x the report rate, in 20..100 "
+                    "(a timer over hundreds of subscriptions costs the emulators CPU that the "
+                    "planner shares on this machine)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--profile", action="store_true", help="py-spy the planner")
     ap.add_argument("--profile-rate", type=int, default=50, help="py-spy samples per s")
@@ -108,7 +112,8 @@ def start(a, n: int, hz: float, tmp: Path, fleet, env) -> tuple[list, object]:
         name = f"agv_emulator_{k}"
         f = parts.params_file(tmp / f"{name}.yaml", name, {
             "plant_file": str(plant), "agv_ids": g, "start_nodes": [starts[x] for x in g],
-            "rate_hz": hz, "jitter": 0.1, "seed": a.seed + k, "check_hz": 1.0})
+            "rate_hz": hz, "jitter": 0.1, "seed": a.seed + k, "check_hz": 1.0,
+            "tick_hz": a.tick_hz or min(100.0, max(20.0, 10.0 * hz))})
         emulators.append(fleet.start(name, ros_env.node_command(
             "agv_emulator_node", "-r", f"__node:={name}", "--params-file", str(f)), env,
             pipe=True))

@@ -267,3 +267,33 @@ def test_a_lockstep_cycle_waits_for_a_late_state_while_the_clock_stands(paper_pl
     t0 = time.monotonic()
     res = rc.run(1.0, cfg, clock=lambda: 1.0 + (time.monotonic() - t0))
     assert not res.synced and time.monotonic() - t0 < 4.0
+
+
+def test_a_hold_of_an_agv_standing_past_its_cells_centre_is_where_it_reports(paper_plant,
+                                                                              paper_cells):
+    """Issue 15 item 2: a hold is never behind the AGV's reported position. An AGV that
+    stopped 3 cm past its cell's centre (it ignores its commands, or broke down) and says
+    it stands is held where it reports; one that reports moving is held at the centre (it
+    is past its report by now)."""
+    cfg, fm, rc, agvs = _setup(paper_plant, paper_cells, require_all_agvs=False)
+    ids = list(agvs)
+    standing, moving = ids[0], ids[1]
+    t = 0.0
+    reported = {}
+    for k, a in enumerate(ids):
+        x, y = paper_cells.xy[agvs[a].cell]
+        if a in (standing, moving):
+            x += 0.03
+        speed = 0.5 if a == moving else 0.0
+        reported[a] = (float(x), float(y))
+        assert fm.report_state(StateReport(a, t, float(x), float(y), speed), now_s=t) is None
+    # both are held: without a task an AGV stands where it is
+    for a in (standing, moving):
+        fm.tracker.tracks[a].path = None
+        fm.tracker.tracks[a].task = None
+    res = rc.run(t, cfg, clock=lambda: t, wait=False)
+    by = {c.agv_id: c for c in res.commands}
+    assert by[standing].hold and by[moving].hold
+    assert {(w.x, w.y) for w in by[standing].waypoints} == {reported[standing]}
+    centre = tuple(float(v) for v in paper_cells.xy[by[moving].waypoints[0].cell])
+    assert {(w.x, w.y) for w in by[moving].waypoints} == {centre}

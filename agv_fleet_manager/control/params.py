@@ -81,6 +81,9 @@ PLANNER_PARAMS: tuple[ParamSpec, ...] = (
               "instant (rounded up to whole time steps), from each AGV's position predicted "
               "along its command; 0: plan for the instant itself", "float", (0.0, 600.0),
               read_only=False),
+    ParamSpec("executor_batch_s", -1.0, "the node's executor pauses this long (s) before "
+              "each wait, so that one pass over its thousand subscriptions takes every state "
+              "that came meanwhile; < 0: 20 us per AGV, at most 50 ms", "float", (-1.0, 1.0)),
     ParamSpec("agv_ids", [], "AGVs to plan for; empty: the plant file's fleet", "str_list"),
     ParamSpec("require_all_agvs", True, "move nobody until every AGV in agv_ids has reported "
               "once (an AGV never seen could be anywhere)", "bool", read_only=False),

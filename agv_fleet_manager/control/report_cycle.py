@@ -51,6 +51,7 @@ STILL_CLOCK_SLICE_S = 0.05
 #: a solve is never given less than this (wall s); a plan that then comes too late is not
 #: handed out, and the AGVs keep their commands
 MIN_DEADLINE_S = 0.05
+STANDING_MPS = 0.02  # a report of less than this speed (m/s): it stands where it reports
 
 
 @dataclass
@@ -108,10 +109,12 @@ class ReportCycle:
         return t
 
     def run(self, due_s: float, cfg: PlannerNodeConfig, clock: Callable[[], float],
-            wait: bool = True) -> CycleResult:
+            wait: bool = True, taking: Callable[[], None] | None = None) -> CycleResult:
         """One cycle due at ``due_s`` (node clock); ``clock()`` reads the node clock.
         ``wait``: wait (wall time) for the states of ``due_s``; hosts that deliver them
-        before calling say False."""
+        before calling say False. ``taking()``: called when the wait is over, just before
+        the fleet's snapshot is taken (the node stops taking states until its commands are
+        out)."""
         m = self.manager
         planning = cfg.planning
         synced = True
@@ -136,6 +139,8 @@ class ReportCycle:
         if ahead:  # the plan must be out before its instant (+ the tolerance)
             deadline = max(MIN_DEADLINE_S, min(deadline, t + cfg.late_tolerance_s
                                                - PUBLISH_MARGIN_S - clock()))
+        if taking is not None:
+            taking()
         decision = m.plan_cycle(t, self.cycle, stale_after_s=stale_s,
                                 deadline_s=deadline, require_all=cfg.require_all_agvs)
         res = CycleResult(self.cycle, due_s, t, decision, synced=synced)
@@ -162,6 +167,7 @@ class ReportCycle:
         cmds = [c for c in cmds if not m.is_ghost(c.agv_id)]
         if ahead:
             cmds = self._with_prefix(cmds, now, t, planning.dt_s)
+        cmds = self._holds_where_reported(cmds)
         m.hand_out(out.plan, cmds)
         res.commands = cmds
         return res
@@ -183,6 +189,27 @@ class ReportCycle:
                                                min(left, STILL_CLOCK_SLICE_S)):
                 return True
         return False
+
+    def _holds_where_reported(self, cmds: list[CommandSpec]) -> list[CommandSpec]:
+        """A hold of an AGV whose newest report says it stands on the held cell is at that
+        report's position, not the cell's centre: an AGV that stopped a little past the
+        centre (it ignores its commands, or broke down mid-move) is never told a place
+        behind where it says it is (issue 15 item 2). A moving one keeps the centre: it is
+        past its report by now."""
+        out = []
+        cells = self.manager.cells
+        with self.manager.tracker.lock:
+            tracks = self.manager.tracker.tracks
+            for c in cmds:
+                tr = tracks.get(c.agv_id)
+                pose = tr.pose_xy if tr is not None else None
+                if (c.hold and c.waypoints and pose is not None
+                        and abs(tr.pose_speed_mps) < STANDING_MPS
+                        and cells.nearest_cell(pose[0], pose[1])[0] == c.waypoints[0].cell):
+                    x, y = float(pose[0]), float(pose[1])
+                    c = replace(c, waypoints=tuple(replace(w, x=x, y=y) for w in c.waypoints))
+                out.append(c)
+        return out
 
     def handed_out(self, res: CycleResult, now_s: float) -> None:
         """The host has sent ``res``'s commands at ``now_s`` (node clock): later cycles plan

@@ -251,6 +251,7 @@ class FleetTracker:
         dup = judge_duplicate(tr, r, c, self.config)
         if dup is not None:
             return dup
+        tr.pose_speed_mps = float(r.speed_mps)
         if tr.path is not None:
             idx = self._locate(tr, np.array([r.x, r.y]), d)
             if idx is not None:

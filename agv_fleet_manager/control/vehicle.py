@@ -49,6 +49,7 @@ class Vehicle:
     # folded commands put it there (its trail beyond the history: regions.trail)
     working: bool = False  # its newest report says STATUS_WORKING (a pick or drop going on)
     pose_xy: tuple[float, float, float] | None = None  # the last in-order report: x, y, stamp
+    pose_speed_mps: float = math.nan  # and the speed it reported
     # -- duplicate id (reports that jump impossibly; see report_checks.judge_duplicate)
     jumps: list = field(default_factory=list)  # stamps of impossible jumps in the window
     jump_cells: set = field(default_factory=set)  # cells the jumping reports came from

@@ -15,6 +15,7 @@ from agv_fleet_msgs.msg import (
 from builtin_interfaces.msg import Duration, Time
 
 from ..control.messages import CommandSpec, StateReport, TaskSpec, WaypointSpec
+from .cdr import split_s
 from .mock_vehicle import AgvStateSpec
 
 
@@ -23,12 +24,7 @@ def time_to_s(t) -> float:
     return float(t.sec) + float(t.nanosec) * 1e-9
 
 
-def _split(s: float) -> tuple[int, int]:
-    sec = math.floor(s)
-    ns = int(round((s - sec) * 1e9))
-    if ns >= 1_000_000_000:
-        sec, ns = sec + 1, ns - 1_000_000_000
-    return int(sec), ns
+_split = split_s
 
 
 def s_to_time(s: float) -> Time:

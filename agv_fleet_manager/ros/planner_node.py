@@ -50,6 +50,7 @@ from ..core.plant import load_plant
 from ..core.routes import RouteDatabase
 from ..solvers.registry import get_backend
 from . import _node, convert, qos
+from .cdr import route_command_cdr
 from .config import (
     PLANNER_PARAMS,
     PlannerNodeConfig,
@@ -57,6 +58,7 @@ from .config import (
     resolve_plant_file,
     solver_refusal,
 )
+from .executor import BatchingExecutor, Gate, auto_batch_s
 
 
 class ProblemLog:
@@ -137,6 +139,10 @@ class PlannerNode(Node):
         self.add_on_set_parameters_callback(self._validate_params)
         self.add_post_set_parameters_callback(self._apply_params)
 
+        self._batch_s = auto_batch_s(len(cfg.agv_ids), values["executor_batch_s"])
+        # On wall time the executor holds while a cycle plans and publishes (see
+        # .executor); on sim time it must not: the clock's own callback would wait too.
+        self._gate = None if self.get_parameter("use_sim_time").value else Gate()
         self._overruns = 0
         self._due: float | None = None
         self._wake = threading.Event()
@@ -153,6 +159,10 @@ class PlannerNode(Node):
             f"planning for {list(cfg.agv_ids)} on plant {self.plant.name!r} every "
             f"{cfg.planning.period_s} s (horizon {cfg.planning.horizon_s} s, solver "
             f"{cfg.solver}, deadline {cfg.deadline_s} s)")
+
+    def make_executor(self) -> BatchingExecutor:
+        """The executor :func:`main` spins this node with (see :mod:`.executor`)."""
+        return BatchingExecutor(self._batch_s, self._gate)
 
     # -- controllers ----------------------------------------------------------------------
 
@@ -316,10 +326,18 @@ class PlannerNode(Node):
         return self.tracker.unknown_ids(ids)
 
     def _run_cycle(self, t: float) -> None:
+        try:
+            self._plan_and_publish(t)
+        finally:
+            if self._gate is not None:
+                self._gate.open()
+
+    def _plan_and_publish(self, t: float) -> None:
         cfg = self.cfg
         for p in self._unknown_topics():
             self.problems.add(p)
-        res = self.reporter.run(t, cfg, self._now_s)
+        res = self.reporter.run(t, cfg, self._now_s,
+                                taking=self._gate.close if self._gate is not None else None)
         self._publish_task_events()
         cycle, decision, snap = res.cycle, res.decision, res.decision.snapshot
         problems = self.problems.take()
@@ -348,7 +366,9 @@ class PlannerNode(Node):
         for c in res.commands:
             pub = self._cmd_pubs.get(c.agv_id)
             if pub is not None:
-                pub.publish(convert.command_msg(c))
+                pub.publish(route_command_cdr(c))  # the bytes of convert.command_msg(c)
+        if self._gate is not None:  # the commands are out: take states again
+            self._gate.open()
         self.reporter.handed_out(res, self._now_s())
         active = sum(1 for a in snap.snapshot.agvs if a.active)
         self._publish_status(
@@ -409,8 +429,14 @@ class PlannerNode(Node):
         self.manager.shutdown()
 
 
+def _spin(node: PlannerNode) -> None:
+    import rclpy
+
+    rclpy.spin(node, executor=node.make_executor())
+
+
 def main(args=None) -> int:
-    return _node.run(PlannerNode, args)
+    return _node.run(PlannerNode, args, spin=_spin)
 
 
 if __name__ == "__main__":

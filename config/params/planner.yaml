@@ -23,6 +23,7 @@ planner:
     late_tolerance_s: 0.25       # a plan later than this (s) is dropped; AGVs keep the last one
     state_sync_timeout_s: 0.5    # wait (wall s, at most a tenth of period_s unless the clock stands still: lockstep) for the AGVs' states of the cycle instant
     plan_ahead_s: 1.0            # on a running clock, plan for this much after the cycle instant, s; 0 = the instant
+    executor_batch_s: -1.0       # executor pause before each wait, s (one pass takes every state that came); < 0 = 20 us per AGV, at most 50 ms
     # agv_ids: [agv01, agv02]    # default (unset): the plant file's fleet section
     require_all_agvs: true       # move nobody until every AGV has reported once
     agv_topic_prefix: /agv
