@@ -280,7 +280,7 @@ def test_a_hold_of_an_agv_standing_past_its_cells_centre_is_where_it_reports(pap
     standing, moving = ids[0], ids[1]
     t = 0.0
     reported = {}
-    for k, a in enumerate(ids):
+    for a in ids:
         x, y = paper_cells.xy[agvs[a].cell]
         if a in (standing, moving):
             x += 0.03
