@@ -28,7 +28,7 @@ def block_view(snap: FleetSnapshot, vehicles: Mapping[str, Vehicle], n: int,
     as its cell only, it lost the grant of the aisle beyond the one it stood in, an AGV
     behind it was granted that aisle, and the two waited for each other for good (soak seed
     1418186270, grid5x4 tours)."""
-    tail = table.run_gap_cells + table.sep + 1 if table is not None else 0
+    tail = table.tail_cells if table is not None else 0
     block_of = table.map.block_of if table is not None else None
     seen = []
     for a in snap.agvs:

@@ -239,8 +239,24 @@ class BlockTable:
                        for b in self.blocks), default=0)
         return self.request_cells + self.stop + 2 + longest + self.run_gap_cells
 
+    @property
+    def tail_cells(self) -> int:
+        """Cells in a row outside every block after a run that show the run has ended: the
+        gap to the next run and the separation past it (:func:`.block_view.block_view`)."""
+        return self.run_gap_cells + self.sep + 1
+
     def held(self, agv_id: AgvId) -> frozenset[BlockId]:
         return frozenset(self._held.get(agv_id, ()))
+
+    def runs(self, path: Sequence[CellId]) -> list[list[Visit]]:
+        """The runs of blocks along ``path`` as the table groups them (module docstring,
+        Runs): the rules that re-route an AGV judge its new path with the table's eyes."""
+        return self._view(0, AgvSnapshot("", tuple(path))).runs
+
+    def near(self, cell: CellId) -> np.ndarray:
+        """The cells closer to ``cell`` than the separation."""
+        ptr, idx = self._near
+        return idx[ptr[cell] : ptr[cell + 1]]
 
     # -- one cycle ----------------------------------------------------------------------------
 

@@ -42,6 +42,7 @@ from .maneuver_rule import ManeuverRule
 from .messages import CommandSpec, InputProblem, StateReport, TaskSpec
 from .regions import keep_clear
 from .tasks import TaskSource
+from .tour_yield import TourYield, TourYields
 from .tracking import FleetTracker, SnapshotResult
 from .vehicle import Vehicle
 
@@ -108,6 +109,11 @@ class FleetManager:
         self.block_table = (BlockTable(found, cells, config, stop_cells=block_stop_cells)
                             if found else None)
         self.last_allocation: BlockAllocation | None = None
+        # station tours that hold a run they never leave, or wait where its holder must come
+        # out, leave it and come back (.tour_yield); the last cycle's yields
+        self.tour_yields = (TourYields(cells, self.routes, self.block_table, config)
+                            if self.block_table is not None else None)
+        self.last_yields: tuple[TourYield, ...] = ()
 
     @property
     def controller(self):
@@ -310,6 +316,11 @@ class FleetManager:
         prio = [a.agv_id for a in sorted(snap.agvs, key=lambda a: -a.priority)]
         self.last_allocation = alloc = table.update(seen, prio)
         cut = table.restrict(snap, alloc)
+        with self.tracker.lock:  # the new routes agree with this cycle's cut paths
+            vehicles = {v.agv_id: v for v in self.vehicles}
+            self.last_yields = tuple(self.tour_yields.decide(vehicles, snap.agvs, seen, alloc,
+                                                             ruled))
+            self.tour_yields.apply(vehicles, self.last_yields, alloc.cycle)
         return FleetSnapshot(tuple(c if c.agv_id in ruled else a
                                    for a, c in zip(snap.agvs, cut.agvs)),
                              time_s=snap.time_s, cycle=snap.cycle)
