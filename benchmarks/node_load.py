@@ -178,6 +178,9 @@ def show(r: dict) -> None:
           f"({r['planner_cpu_pct']} % of a core), RSS {r['planner_rss_mb']} MB (peak "
           f"{r['planner_hwm_mb']} MB); emulators CPU {r['emulator_cpu_s']} s")
     closest = min((v["centre_m"] for v in r["violations"]), default=None)
+    print(f"  distance driven by the true bodies in the window: {r.get('distance_m')} m "
+          f"({(r.get('distance_m') or 0) / max(1e-9, r['window_s'] * r['agvs']):.3f} m/s "
+          "per AGV)")
     print(f"  closest two true bodies of the whole fleet, every 10 s: "
           f"{r['closest_true_pairs_m']} m")
     print(f"  UDP receive-buffer drops: {r['udp_receive_buffer_errors']}; emulator "

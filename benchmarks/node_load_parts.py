@@ -196,6 +196,7 @@ def merge(reports: list[dict], statuses: list[dict], n: int) -> dict:
     per_agv: dict[str, int] = {}
     lat: dict[str, list[float]] = defaultdict(list)
     refused = near = 0
+    distance = 0.0
     violations, refusals = [], []
     jumps = {"count": 0, "back_count": 0, "max_back_m": 0.0, "max_fwd_m": 0.0}
     for r in reports:
@@ -209,6 +210,7 @@ def merge(reports: list[dict], statuses: list[dict], n: int) -> dict:
             lat[key] += v
         refused += r["commands"]["refused"]
         near += r["safety"]["near_misses"]
+        distance += r.get("distance_m", 0.0)
         violations += r["safety"]["violations"][:5]
         refusals += r["commands"]["refusals"][:3]
     late = [s for s in statuses if "late_tolerance_s" in s["fallback"]]
@@ -230,6 +232,7 @@ def merge(reports: list[dict], statuses: list[dict], n: int) -> dict:
         "status_delay_ms": percentiles_ms([s["recv"] - s["instant"] for s in statuses]),
         "solve_ms": percentiles_ms([s["solve_time_s"] for s in statuses]),
         "refused": refused, "near_misses": near, "violations": violations[:10],
+        "distance_m": round(distance, 1),
         "mock_jumps_on_command": jumps,
         "refusals": refusals[:6],
         "fallbacks": sorted({s["fallback"][:80] for s in statuses if s["fallback"]})[:5],

@@ -314,15 +314,22 @@ def _node_load(results: Path) -> list[str]:
          "| AGVs x Hz | solver | cycles (published / late / held) | AGVs commanded per "
          "published cycle | due p50 / p99 ms | used state p50 / p99 ms | instant p50 / p99 "
          "ms | DDS delivery p50 / p99 ms | planner CPU | RSS MB (peak) | commands refused | "
-         "near misses | closest bodies m |",
-         "|---|---|---|---|--:|--:|--:|--:|--:|---|--:|--:|--:|"]
+         "near misses | closest bodies m | driven m (m/s per AGV) |",
+         "|---|---|---|---|--:|--:|--:|--:|--:|---|--:|--:|--:|--:|"]
     for r in json.loads(f.read_text()):
         c, lat = r.get("cycles", {}), r.get("latency_ms", {})
         ins, used = lat.get("instant", {}), lat.get("used_state", {})
         dds, due = lat.get("dds_cb", {}), lat.get("due", {})
         closest = min((v["centre_m"] for v in r.get("violations", [])),
                       default=min(r.get("closest_true_pairs_m") or [float("nan")]))
-        L.append(f"| {r['agvs']} x {r.get('rate_hz')} | {r.get('solver', meta.get('solver'))} "
+        solver = r.get("solver", meta.get("solver"))
+        params = r.get("planner_params") or {}
+        if params:
+            solver += " (" + ", ".join(f"{k} {v}" for k, v in params.items()) + ")"
+        dist = r.get("distance_m")
+        per = (f"{dist} ({dist / max(1e-9, r['window_s'] * r['agvs']):.3f})"
+               if dist is not None and r.get("window_s") else "-")
+        L.append(f"| {r['agvs']} x {r.get('rate_hz')} | {solver} "
                  f"| {c.get('seen')} ({c.get('published')} / {c.get('late')} / "
                  f"{c.get('hold')}) | {c.get('commanded_min')}..{c.get('commanded_max')} of "
                  f"{r['agvs']} | {due.get('p50', '-')} / {due.get('p99', '-')} | "
@@ -330,7 +337,7 @@ def _node_load(results: Path) -> list[str]:
                  f"{ins.get('p99')} | {dds.get('p50')} / {dds.get('p99')} | "
                  f"{r.get('planner_cpu_pct')} % of a core | "
                  f"{r.get('planner_rss_mb')} ({r.get('planner_hwm_mb')}) | "
-                 f"{r.get('refused')} | {r.get('near_misses')} | {closest} |")
+                 f"{r.get('refused')} | {r.get('near_misses')} | {closest} | {per} |")
     if meta:
         L += ["", f"Code {meta.get('commit', '?')}, {meta.get('machine', '')}.", ""]
         L += [f"- {n}" for n in meta.get("notes", [])]

@@ -161,3 +161,18 @@ def test_due_to_command_pairs_each_cycles_due_instant_with_its_commands_dds_rece
     m.due(3, 16.0)  # no command of cycle 3 came
     lat = m.report(20.0, samples=True)["latency_samples_s"]["due_to_command"]
     assert sorted(lat) == pytest.approx([0.15, 0.35])  # cycle 2 has no due instant
+
+
+def test_the_distance_the_true_bodies_drove_is_summed_over_the_checks():
+    import numpy as np
+
+    cells, emu = _emulator()
+    m = emu.metrics
+    m.reset(0.0)
+    keys = ["agv01", "agv02"]
+    fp = [emu.footprints[k] for k in keys]
+    yaw = np.zeros(2)
+    m.check(0.0, keys, np.array([[0.0, 0.0], [10.0, 0.0]]), yaw, fp)
+    m.check(1.0, keys, np.array([[3.0, 4.0], [10.0, 0.0]]), yaw, fp)
+    m.check(2.0, keys, np.array([[3.0, 4.0], [10.0, 1.0]]), yaw, fp)
+    assert m.report(2.0)["distance_m"] == pytest.approx(6.0)

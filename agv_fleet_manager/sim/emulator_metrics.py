@@ -19,7 +19,8 @@
 * Safety of the true bodies (twins included), at each :meth:`check`, with
   :class:`~agv_fleet_manager.sim.measure.PlaneMeter` (shared with the simulator and the
   fleet monitor, never with the planner or its validator): centres closer than the safety
-  distance (near misses) and bodies overlapping (contacts).
+  distance (near misses) and bodies overlapping (contacts); and the distance the true
+  bodies drove between checks (``distance_m``: does the fleet move?).
 """
 
 from __future__ import annotations
@@ -101,6 +102,8 @@ class Metrics:
         self.min_centre_m = math.inf
         self.violations: list[dict] = []
         self.pairs_near: dict[tuple[str, str], float] = {}
+        self.distance_m = 0.0  # driven by the true bodies, summed over the checks
+        self._check_xy: dict[str, tuple[float, float]] = {}
 
     # -- traffic --------------------------------------------------------------------------
 
@@ -226,6 +229,11 @@ class Metrics:
             self._meter = (sig, PlaneMeter(self.safety_m, footprints))
         inst = self._meter[1].measure(xy, yaw)
         self.checks += 1
+        last = self._check_xy
+        for k, (x, y) in zip(keys, xy.tolist()):
+            if k in last:
+                self.distance_m += math.hypot(x - last[k][0], y - last[k][1])
+            last[k] = (x, y)
         if len(xy) > 1:
             d, _ = cKDTree(xy).query(xy, k=2)
             self.min_centre_m = min(self.min_centre_m, float(d[:, 1].min()))
@@ -263,6 +271,7 @@ class Metrics:
             "latency_ms": {k: percentiles_ms(v) for k, v in self.lat.items()},
             "backward": self.backward, "behind_reported": self.behind_reported,
             "teleport": self.teleport,
+            "distance_m": round(self.distance_m, 1),
             "safety": {"checks": self.checks, "safety_distance_m": self.safety_m,
                        "min_centre_m": None if math.isinf(self.min_centre_m)
                        else round(self.min_centre_m, 3),
