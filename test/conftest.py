@@ -118,6 +118,7 @@ MODULE_LAYERS = {
     "test_bags_io.py": ("bags",),
     "test_bags_replay.py": ("bags",),
     "test_cdr.py": ("unit",),
+    "test_executor.py": ("unit",),
     "test_benchmarks_quick.py": ("sim",),
     "test_assignment.py": ("unit",),
     "test_clearance.py": ("unit",),

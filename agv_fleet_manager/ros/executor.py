@@ -70,12 +70,16 @@ class BatchingExecutor(SingleThreadedExecutor):
 
     def __init__(self, batch_s: float = 0.0, gate: Gate | None = None,
                  max_hold_s: float = 1.0, *, context=None):
-        super().__init__(context=context)
         if batch_s < 0 or max_hold_s < 0:
             raise ValueError(f"batch_s ({batch_s}) and max_hold_s ({max_hold_s}) must be >= 0")
+        super().__init__(context=context)
         self.batch_s = float(batch_s)
         self.gate = gate
         self.max_hold_s = float(max_hold_s)
+
+    def __del__(self):
+        if hasattr(self, "_sigint_gc"):  # refused before rclpy's executor was built
+            super().__del__()
 
     def _wait_for_ready_callbacks(self, *args, **kwargs):
         # A generator: this runs when the previous wait's ready callbacks are all done.
