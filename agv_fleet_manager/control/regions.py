@@ -94,6 +94,22 @@ def keep_clear(snapshot: FleetSnapshot, regions: dict[str, frozenset[int]], cell
     reach = safety_m - 1e-6
     xy = cells.xy
     out, cut_ids = [], []
+    # The owners within reach of each cell near a region: a path none of whose cells has
+    # an owner but its own AGV within reach is not cut (most paths, far from any region),
+    # without a query per path.
+    near_owners: dict[int, set[int]] = {}
+    cells_near = cells.kdtree().query_ball_point(tree.data, reach + 1e-6)
+    for j, cs in enumerate(cells_near):
+        k = int(owner_of[j])
+        for c in cs:
+            near_owners.setdefault(c, set()).add(k)
+
+    def clear(path, me) -> bool:
+        for c in path:
+            o = near_owners.get(c)
+            if o is not None and (len(o) > 1 or me not in o):
+                return False
+        return True
 
     def dist(path, me):
         """Distance of each cell of ``path`` to the nearest region cell not ``me``'s (inf
@@ -107,7 +123,7 @@ def keep_clear(snapshot: FleetSnapshot, regions: dict[str, frozenset[int]], cell
         return d
 
     def cut(path, me):
-        if len(path) < 2:
+        if len(path) < 2 or clear(path, me):
             return path
         d = dist(path, me)
         for k in range(1, len(path)):

@@ -214,13 +214,17 @@ class CellGraph:
         seq = [self.lane_cells[hops[0]][0]] + [c for h in hops for c in self.lane_cells[h][1:]]
         return seq[k]
 
-    def nearest_cell(self, x: float, y: float) -> tuple[CellId, float]:
-        """The cell nearest to (x, y) and its distance (m)."""
+    def kdtree(self):
+        """A ``scipy.spatial.cKDTree`` of the cells' positions (built once)."""
         if self._kdtree is None:
             from scipy.spatial import cKDTree
 
             self._kdtree = cKDTree(self.xy)
-        d, i = self._kdtree.query([x, y])
+        return self._kdtree
+
+    def nearest_cell(self, x: float, y: float) -> tuple[CellId, float]:
+        """The cell nearest to (x, y) and its distance (m)."""
+        d, i = self.kdtree().query([x, y])
         if i >= len(self.xy):  # so far off that the tree's squared distance overflows
             i = int(np.argmin(np.hypot(self.xy[:, 0] - x, self.xy[:, 1] - y)))
             return i, math.inf
