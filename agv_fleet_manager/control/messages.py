@@ -149,10 +149,11 @@ def build_commands(plan: Plan, plan_time_s: float, cells: CellGraph, dt_s: float
     """One timed route per AGV of ``plan``: waypoint k at ``plan_time_s + k·dt_s`` is the
     plan's cell at step k; ``hold`` when the AGV does not move over the whole horizon."""
     out = []
+    xy = cells.xy_list()
     for i, a in enumerate(plan.agv_ids):
-        traj = [int(c) for c in plan.trajectories[i]]
-        wps = tuple(WaypointSpec(plan_time_s + k * dt_s, float(cells.xy[c, 0]),
-                                 float(cells.xy[c, 1]), c) for k, c in enumerate(traj))
+        traj = list(map(int, plan.trajectories[i].tolist()))
+        wps = tuple(WaypointSpec(plan_time_s + k * dt_s, xy[c][0], xy[c][1], c)
+                    for k, c in enumerate(traj))
         out.append(CommandSpec(a, plan_id, plan_time_s, wps, valid_for_s,
                                all(c == traj[0] for c in traj), frame_id))
     return out

@@ -102,6 +102,7 @@ class CellGraph:
         self._balls: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._approaches: dict = {}
         self._kdtree = None
+        self._xy_list: list | None = None
         self.cache: dict = {}
 
     # -- geometry helpers ---------------------------------------------------------------------
@@ -213,6 +214,13 @@ class CellGraph:
         k = self.cells_along(hops, offset_m)
         seq = [self.lane_cells[hops[0]][0]] + [c for h in hops for c in self.lane_cells[h][1:]]
         return seq[k]
+
+    def xy_list(self) -> list[list[float]]:
+        """``xy`` as Python floats, per cell (built once): for code that reads many cells'
+        positions one by one (numpy's scalar indexing is slow there)."""
+        if self._xy_list is None:
+            self._xy_list = self.xy.tolist()
+        return self._xy_list
 
     def kdtree(self):
         """A ``scipy.spatial.cKDTree`` of the cells' positions (built once)."""
