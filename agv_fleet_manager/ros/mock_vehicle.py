@@ -18,6 +18,8 @@ import math
 import weakref
 from dataclasses import dataclass
 
+import numpy as np
+
 from ..control.messages import (
     EPS_T,
     STATUS_ERROR,
@@ -28,6 +30,9 @@ from ..control.messages import (
     WaypointSpec,
 )
 from ..core.cells import CellGraph, CellId
+
+#: a waypoint's position may lie this share of a cell's length from the cell's centre
+IN_CELL_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -168,12 +173,15 @@ class MockAgv:
         if not wps:
             return "" if cmd.hold else "no waypoints and hold is false"
         xy = self.cells.xy
+        in_cell = IN_CELL_SHARE * self.cells.cell_length_m
         for k, w in enumerate(wps):
             if not 0 <= w.cell < self.cells.num_cells:
                 return f"waypoint {k}: cell {w.cell} is not on this plant"
-            if math.hypot(w.x - xy[w.cell, 0], w.y - xy[w.cell, 1]) > 0.05:
-                return (f"waypoint {k}: position ({w.x:.2f}, {w.y:.2f}) is not cell {w.cell} "
-                        f"at ({xy[w.cell, 0]:.2f}, {xy[w.cell, 1]:.2f})")
+            # "position (in cell)" (TimedWaypoint.msg): the cell's centre, or a place in
+            # it (a hold where a vehicle that stopped between two centres stands)
+            if math.hypot(w.x - xy[w.cell, 0], w.y - xy[w.cell, 1]) > in_cell:
+                return (f"waypoint {k}: position ({w.x:.2f}, {w.y:.2f}) is not in cell "
+                        f"{w.cell} at ({xy[w.cell, 0]:.2f}, {xy[w.cell, 1]:.2f})")
         for k, (a, b) in enumerate(zip(wps, wps[1:])):
             dt = b.stamp_s - a.stamp_s
             if dt <= 0:
@@ -219,9 +227,11 @@ class MockAgv:
                 self.cell = b
             a = wps[self.k]
             nxt = wps[self.k + 1] if self.k + 1 < len(wps) else None
-            p0 = self.cells.xy[self.cell]
+            # between the waypoints' own positions (the cells' centres, or a place in the
+            # cell where a hold keeps it: never a jump back to the centre)
+            p0 = np.array((a.x, a.y)) if a.cell == self.cell else self.cells.xy[self.cell]
             if nxt is not None and nxt.cell != a.cell and t >= a.stamp_s - EPS_T:
-                p1 = self.cells.xy[nxt.cell]
+                p1 = np.array((nxt.x, nxt.y))
                 f = min(1.0, max(0.0, (t - a.stamp_s) / (nxt.stamp_s - a.stamp_s)))
                 self.xy = (float(p0[0] + f * (p1[0] - p0[0])), float(p0[1] + f * (p1[1] - p0[1])))
                 self.target = nxt.cell
