@@ -361,21 +361,25 @@ def _soak(results: Path) -> list[str]:
          "reporting at its own rate, 0.2-50 Hz) with faults, on randomised plants, fleets and "
          "solvers; safety from the emulator's independent check of the true bodies at 10 Hz. "
          "*Under command*: neither AGV under a motion or identity fault (nor within 10 s "
-         "after one), the planner's responsibility; *fault-driven*: the others. An "
-         "unresolved deadlock is an AGV with a task that has not moved for the last stall "
-         "window of a run with no fault of its own; *flagged*: the planner reports it "
-         "(stale, bad input, non-compliant).", "",
+         "after one), the planner's responsibility; *fault-driven*: the others. *Stalled "
+         "at the end*: an AGV with a task that has not moved for the last stall window (60 "
+         "s) of a run, with no fault of its own; *flagged*: the planner reports it (stale, "
+         "bad input, non-compliant). The run then goes on, fault-free, up to 900 s until "
+         "every unflagged one has moved: one that has not is an *unresolved deadlock*, one "
+         "that has was in a long queue (*resolved after the end*).", "",
          "| runs | AGV-steps | simulated s | cycles | faults | collisions under command "
          "(fault-driven) | separation breaches under command | unresolved deadlocks "
-         "(+flagged) | stalls resolved | plans not published | crashes | wall s |",
-         "|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|"]
+         "(+flagged) | stalled at the end, resolved after | stalls resolved | plans not "
+         "published | crashes | wall s |",
+         "|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|--:|"]
     driven = t.get("collisions", 0) - t.get("collisions_under_command", 0)
     L.append(f"| {t.get('runs')} | {t.get('agv_steps')} | {t.get('simulated_s')} | "
              f"{t.get('cycles')} | {t.get('faults_injected')} | "
              f"{t.get('collisions_under_command')} ({driven}) | "
              f"{t.get('separation_breaches_under_command')} | "
              f"{t.get('unresolved_deadlocks')} (+{t.get('stuck_flagged_at_end')}) | "
-             f"{t.get('stalls_resolved')} | {t.get('not_published')} | {t.get('crashes')} | "
+             f"{t.get('stalled_at_end_resolved_after', '-')} | {t.get('stalls_resolved')} | "
+             f"{t.get('not_published')} | {t.get('crashes')} | "
              f"{round(d.get('wall_s', 0))} |")
     for key, what in (("seeds_with_collisions_under_command", "collisions under command"),
                       ("seeds_with_unresolved_deadlocks", "unresolved deadlocks")):

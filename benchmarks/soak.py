@@ -44,11 +44,15 @@ One run, all in-process on a simulated clock:
   start).
 * stalls: an AGV with a task that has not moved (STILL_M) for STALL_S while no fault of its
   own was on (nor cleared within STALL_S) is in a stall episode; it resolves when it moves.
-  An **unresolved deadlock** is a stall episode still going at the end of a run (the last
-  fault anywhere cleared at least TAIL_S - 45 s before): an AGV that has a task, no fault of
-  its own in the last STALL_S and has not moved for the last STALL_S simulated seconds.
-  Those that the planner flags at the end (stale, bad input, non-compliant, task problem)
-  are listed with the reason and counted separately from the unflagged ones.
+  A stall episode still going at the end of a run (the last fault anywhere cleared at least
+  TAIL_S - 45 s before: an AGV that has a task, no fault of its own in the last STALL_S and
+  has not moved for the last STALL_S simulated seconds) is *stalled at the end*. Those that
+  the planner flags then (stale, bad input, non-compliant, task problem) are listed with
+  the reason and counted apart. For the others the run goes on, fault-free, up to EXTEND_S
+  (until they have all moved): one that moves in that time was in a long queue (``resolved
+  after the end``); one that has not is an **unresolved deadlock**. AGV-steps, the run's
+  duration and its stall episodes are counted to the end proper; its safety counts cover
+  the extension too.
 
 ``--replay SEED,...`` runs just those run seeds (from the JSON's ``runs[].seed``) with the
 same mode flags: a run is a function of its seed and the mode (up to wall-clock deadline
@@ -101,6 +105,9 @@ SAMPLE_S = 1.0  # positions sampled for stalls and distance
 STILL_M = 0.25  # moved: this far from where it stood
 STALL_S = 60.0  # still this long (no fault of its own): a stall
 TAIL_S = 150.0  # no fault starts in the last TAIL_S of a run (faults last <= 45 s)
+#: a run whose end finds AGVs stalled (unflagged) goes on fault-free up to this long, until
+#: they have all moved: a stall that resolves by itself (a long queue) is no deadlock
+EXTEND_S = 900.0
 WARMUP_S = 30.0  # nor in the first
 GRACE_S = 10.0  # after a motion or identity fault: period + plan ahead + horizon, rounded up
 UNTANGLE_S = 10.0  # a fault-driven breach lasting this long is untangled (a body put back)
@@ -386,6 +393,9 @@ class Run:
         self.distance_m = dict.fromkeys(self.ids, 0.0)
         self.anchor: dict[str, tuple[float, float, float]] = {}  # x, y, since
         self.stall_start: dict[str, float] = {}
+        self.extend_s = float(self.spec.get("extend_s", EXTEND_S))
+        self.end_stuck: dict[str, tuple[float, str]] = {}  # at the end: AGV -> (since, flag)
+        self.end_stalls: dict[str, float] | None = None  # the unflagged ones (None: not yet)
         self.stalls: list[dict] = []
         self.crash: dict | None = None
         self._schedule_faults()
@@ -655,14 +665,25 @@ class Run:
         seq = 0
         now = 0.0
         w0 = time.perf_counter()
+        limit = end  # then, while AGVs stalled at the end, up to EXTEND_S more
         try:
             while True:
                 now = min(self.emu.next_due_s(), k_cycle * T, k_check / CHECK_HZ,
                           deliveries[0][0] if deliveries else math.inf,
                           self._events[0][0] if self._events else math.inf)
-                if now > end + 1e-9:
-                    now = end
+                if now > limit + 1e-9:
+                    now = limit
+                    if self.end_stalls is None:
+                        self.end_stuck = {a: (s0, self._flag(a, now))
+                                          for a, s0 in self.stall_start.items()}
+                        self.end_stalls = {a: s0 for a, (s0, f) in self.end_stuck.items()
+                                           if not f}
+                        if self.end_stalls and self.extend_s > 0:
+                            limit = end + self.extend_s  # does the stall resolve by itself?
+                            continue
                     break
+                if self.end_stalls and not self._still_stalled():
+                    break  # every stall of the end has resolved
                 while self._events and self._events[0][0] <= now + 1e-9:
                     t, _, what, agv, data = heapq.heappop(self._events)
                     self._event(now, what, agv, data)
@@ -686,7 +707,15 @@ class Run:
                           "traceback": traceback.format_exc()[-3000:]}
         finally:
             self.fm.shutdown()
-        return self.record(now, time.perf_counter() - w0)
+        if self.end_stalls is None:  # crashed before the end
+            self.end_stuck = {a: (s0, self._flag(a, now)) for a, s0 in self.stall_start.items()}
+            self.end_stalls = {}
+        return self.record(min(now, end), time.perf_counter() - w0, extended_s=max(0.0,
+                                                                                  now - end))
+
+    def _still_stalled(self) -> list[str]:
+        """The AGVs stalled (unflagged) at the run's end whose stall still goes on."""
+        return [a for a, s0 in self.end_stalls.items() if self.stall_start.get(a) == s0]
 
     # -- the record --------------------------------------------------------------------------
 
@@ -702,14 +731,19 @@ class Run:
             return f"stale ({age:.1f} s old)"
         return ""
 
-    def record(self, now: float, wall_s: float) -> dict:
+    def record(self, now: float, wall_s: float, extended_s: float = 0.0) -> dict:
+        """The run's record; ``now``: the end of the run proper (AGV-steps and stalls are
+        counted to it), ``extended_s``: how long it was run on, fault-free, to see whether
+        the stalls of its end resolve by themselves."""
         w, n = self.world, len(self.ids)
         stuck = []
-        for a, s0 in sorted(self.stall_start.items()):
+        going_on = set(self._still_stalled())
+        for a, (s0, flag) in sorted(self.end_stuck.items()):
             tr = self.fm.tracker.tracks[a]
             v = self.emu.units[a].vehicle
             stuck.append({"agv": a, "still_since_s": round(s0, 1),
-                          "still_for_s": round(now - s0, 1), "flag": self._flag(a, now),
+                          "still_for_s": round(now - s0, 1), "flag": flag,
+                          "resolved_after_end": not flag and a not in going_on,
                           "cell": int(v.cell), "task": tr.task.task_id if tr.task else "",
                           "last_fault": next((f for f in reversed(self.faults)
                                               if f["agv"] == a), None)})
@@ -745,8 +779,11 @@ class Run:
             "stalls": {"resolved": len(self.stalls),
                        "resolved_max_s": max((s["for_s"] for s in self.stalls), default=0.0),
                        "episodes": self.stalls[:MAX_EVENTS]},
-            "unresolved_deadlocks": sum(not s["flag"] for s in stuck),
+            "unresolved_deadlocks": sum(not s["flag"] and not s["resolved_after_end"]
+                                        for s in stuck),
             "stuck_flagged_at_end": sum(bool(s["flag"]) for s in stuck),
+            "stalled_at_end_resolved_after": sum(s["resolved_after_end"] for s in stuck),
+            "extended_s": round(extended_s, 1),
             "stuck_at_end": stuck,
             "distance_m": round(sum(self.distance_m.values()), 1),
             "emulator": {"states": rep["states"], "backward": rep["backward"]["count"],
@@ -791,6 +828,8 @@ def totals(runs: list[dict]) -> dict:
         "safety": safety,
         "unresolved_deadlocks": s("unresolved_deadlocks"),
         "stuck_flagged_at_end": s("stuck_flagged_at_end"),
+        "stalled_at_end_resolved_after": s("stalled_at_end_resolved_after"),
+        "extended_s": round(s("extended_s"), 1),
         "stalls_resolved": sum(r["stalls"]["resolved"] for r in runs),
         "stall_resolved_max_s": max((r["stalls"]["resolved_max_s"] for r in runs),
                                     default=0.0),
@@ -817,7 +856,11 @@ def _line(r: dict) -> str:
             f", faults {r['faults_injected']:3d}, collisions {u['collision_episodes']} under "
             f"command / {f['collision_episodes']} fault-driven, breaches "
             f"{u['breach_episodes']}/{f['breach_episodes']}, stalls resolved "
-            f"{r['stalls']['resolved']}, deadlocks {r['unresolved_deadlocks']} (+"
+            f"{r['stalls']['resolved']}"
+            + (f" (+{r['stalled_at_end_resolved_after']} after the end, in "
+               f"{r['extended_s']:.0f} s run on)" if r.get("stalled_at_end_resolved_after")
+               else "")
+            + f", deadlocks {r['unresolved_deadlocks']} (+"
             f"{r['stuck_flagged_at_end']} flagged), "
             + ("CRASH " + r["crash"]["error"][:80] + ", " if r["crash"] else "")
             + f"wall {r['wall_s']:.0f} s")
@@ -863,8 +906,10 @@ def main(argv=None) -> int:
           f"{tot['collisions_under_command']} under command / "
           f"{tot['collisions'] - tot['collisions_under_command']} fault-driven; separation "
           f"breaches under command {tot['separation_breaches_under_command']}; unresolved "
-          f"deadlocks {tot['unresolved_deadlocks']} (+{tot['stuck_flagged_at_end']} flagged); "
-          f"stalls resolved {tot['stalls_resolved']}; not published {tot['not_published']}; "
+          f"deadlocks {tot['unresolved_deadlocks']} (+{tot['stuck_flagged_at_end']} flagged; "
+          f"{tot['stalled_at_end_resolved_after']} stalled at the end resolved after it, in "
+          f"{tot['extended_s']:.0f} s run on); stalls resolved {tot['stalls_resolved']}; "
+          f"not published {tot['not_published']}; "
           f"crashes {tot['crashes']}; wall {wall:.0f} s")
     print(f"wrote {a.out}")
     return 0
@@ -879,6 +924,7 @@ def _write(a, args, mode: dict, runs: list[dict], wall: float) -> dict:
                     "rates_hz": {"wide": list(RATE_RANGE_HZ), "wide_share": WIDE_RATE_P,
                                  "typical": list(TYPICAL_RATE_HZ)},
                     "stall_s": STALL_S, "tail_s": TAIL_S, "grace_s": GRACE_S,
+                    "extend_s": EXTEND_S,
                     "untangle_s": UNTANGLE_S},
            "definitions": {
                "agv_steps": "AGVs x simulated seconds / dt_s, summed over runs",
@@ -891,7 +937,9 @@ def _write(a, args, mode: dict, runs: list[dict], wall: float) -> dict:
                         "no fault of its own on or cleared in that time",
                "unresolved_deadlock": f"a stall still going at the end of a run (no fault "
                                       f"starts in the last {TAIL_S:g} s), not flagged by "
-                                      "the planner (stale, bad input, task problem)"},
+                                      "the planner (stale, bad input, task problem), and "
+                                      f"still going after the run has gone on, fault-free, "
+                                      f"for up to {EXTEND_S:g} s more"},
            "totals": tot, "wall_s": round(wall, 1), "runs": runs}
     write_json(Path(a.out), out)
     return tot

@@ -120,7 +120,8 @@ def test_soak_smallest_run_shape_and_no_collision_under_command(tmp_path):
     assert r["agvs"] >= 2 and r["duration_s"] >= 260
     assert tot["agv_steps"] == r["agv_steps"] == round(r["agvs"] * r["duration_s"])  # dt 1 s
     assert abs(r["cycles"] - r["duration_s"] / 3.0) <= 1  # the default period
-    assert abs(r["safety"]["checks"] - 10 * r["duration_s"]) <= 2  # 10 Hz
+    # 10 Hz, also while the run goes on to see whether the stalls of its end resolve
+    assert abs(r["safety"]["checks"] - 10 * (r["duration_s"] + r["extended_s"])) <= 2
     assert r["commands"] > r["cycles"] and r["reports"] > r["agvs"] * r["duration_s"] * 0.1
     assert r["faults_injected"] == len([f for f in r["faults"] if f["kind"] != "recovery"
                                         and "skipped" not in str(f.get("done"))])
