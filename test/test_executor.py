@@ -36,3 +36,12 @@ def test_a_closed_gate_holds_until_opened_and_never_longer_than_asked():
 def test_bad_executor_values_are_refused_with_the_value():
     with pytest.raises(ValueError, match="-0.5"):
         ex.BatchingExecutor(batch_s=-0.5)
+
+
+def test_state_queue_depth_is_one_for_a_large_fleet_unless_configured():
+    qos = pytest.importorskip("agv_fleet_manager.ros.qos")
+    assert qos.state_queue_depth(10) == 5
+    assert qos.state_queue_depth(qos.LARGE_FLEET) == 5
+    assert qos.state_queue_depth(qos.LARGE_FLEET + 1) == 1
+    assert qos.state_queue_depth(1000, 3) == 3
+    assert qos.state_latest_reader_qos(1).depth == 1

@@ -84,6 +84,9 @@ PLANNER_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("executor_batch_s", -1.0, "the node's executor pauses this long (s) before "
               "each wait, so that one pass over its thousand subscriptions takes every state "
               "that came meanwhile; < 0: 20 us per AGV, at most 50 ms", "float", (-1.0, 1.0)),
+    ParamSpec("state_queue_depth", 0, "states kept per AGV until the node takes them "
+              "(keep-last); 0: 5, or 1 above 200 AGVs (there the node cannot take "
+              "every state, and the newest should win)", "int", (0, 100)),
     ParamSpec("agv_ids", [], "AGVs to plan for; empty: the plant file's fleet", "str_list"),
     ParamSpec("require_all_agvs", True, "move nobody until every AGV in agv_ids has reported "
               "once (an AGV never seen could be anywhere)", "bool", read_only=False),

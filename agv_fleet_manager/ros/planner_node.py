@@ -126,10 +126,11 @@ class PlannerNode(Node):
             PlannerStatus, qos.STATUS_TOPIC, qos.status_qos())
         self._diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
                                                qos.diagnostics_qos())
+        depth = qos.state_queue_depth(len(cfg.agv_ids), values["state_queue_depth"])
         for a in cfg.agv_ids:
             self.create_subscription(AgvState, qos.state_topic(prefix, a),
                                      lambda m, a=a: self._on_state(m, a),
-                                     qos.state_latest_reader_qos())
+                                     qos.state_latest_reader_qos(depth))
         self.create_subscription(Task, qos.TASK_TOPIC, self._on_task, qos.task_qos())
         self._task_status_pub = self.create_publisher(TaskStatus, qos.TASK_STATUS_TOPIC,
                                                       qos.task_status_qos())

@@ -36,10 +36,26 @@ def state_writer_qos() -> QoSProfile:
     return _qos(5, True, True)
 
 
-def state_latest_reader_qos() -> QoSProfile:
+def state_latest_reader_qos(depth: int = 5) -> QoSProfile:
     """The planner's AGV state reader: best-effort (a late pose is worthless), keep-last 5 so
-    that a bad sample is not silently overwritten by the next good one before it is seen."""
-    return _qos(5, False, False)
+    that a bad sample is not silently overwritten by the next good one before it is seen
+    (``depth``: another depth, e.g. 1 for a large fleet, where the planner cannot take every
+    state and the newest should win)."""
+    return _qos(depth, False, False)
+
+
+#: above this many AGVs the planner's state readers keep only the newest state
+LARGE_FLEET = 200
+
+
+def state_queue_depth(n_agvs: int, configured: int = 0) -> int:
+    """The planner's state reader depth: ``configured`` when set (> 0), else 5, or 1 for a
+    fleet of more than LARGE_FLEET AGVs. There the node cannot take every state (1000 AGVs
+    at 1 Hz: measured with ``benchmarks/node_load.py``, the states a plan used were 5 s old
+    and the fleet stood still with 5; it drove with 1): the newest must win."""
+    if configured > 0:
+        return int(configured)
+    return 1 if n_agvs > LARGE_FLEET else 5
 
 
 def state_every_reader_qos() -> QoSProfile:

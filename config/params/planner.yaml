@@ -24,6 +24,7 @@ planner:
     state_sync_timeout_s: 0.5    # wait (wall s, at most a tenth of period_s unless the clock stands still: lockstep) for the AGVs' states of the cycle instant
     plan_ahead_s: 1.0            # on a running clock, plan for this much after the cycle instant, s; 0 = the instant
     executor_batch_s: -1.0       # executor pause before each wait, s (one pass takes every state that came); < 0 = 20 us per AGV, at most 50 ms
+    state_queue_depth: 0         # states kept per AGV until taken; 0 = 5, or 1 above 200 AGVs
     # agv_ids: [agv01, agv02]    # default (unset): the plant file's fleet section
     require_all_agvs: true       # move nobody until every AGV has reported once
     agv_topic_prefix: /agv
