@@ -24,16 +24,13 @@ def time_to_s(t) -> float:
     return float(t.sec) + float(t.nanosec) * 1e-9
 
 
-_split = split_s
-
-
 def s_to_time(s: float) -> Time:
-    sec, ns = _split(s)
+    sec, ns = split_s(s)
     return Time(sec=sec, nanosec=ns)
 
 
 def s_to_duration(s: float) -> Duration:
-    sec, ns = _split(s)
+    sec, ns = split_s(s)
     return Duration(sec=sec, nanosec=ns)
 
 
