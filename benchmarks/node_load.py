@@ -30,7 +30,8 @@ or ``--warmup`` s) the emulators' counters are reset and the run is measured for
 * the planner's CPU s (its process tree, ``/proc``) and RSS, the emulators' CPU s, the
   kernel's UDP receive-buffer drops during the window (the whole machine's);
 * safety of the true bodies: each emulator's own check (its AGVs against each other, 1 Hz)
-  and, every 10 s, the closest two bodies of the whole fleet;
+  and the whole fleet's every ``--truth-every`` s (each emulator writes its bodies' exact
+  poses at the same instants of the clock; they are checked together after the window);
 * with ``--profile``: ``py-spy`` (``pip install py-spy``; a measuring tool, not a project
   dependency) samples the planner during the window; its time per cycle by part.
 """
@@ -77,6 +78,9 @@ def parse_args(argv=None):
                     "planner shares on this machine)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--profile", action="store_true", help="py-spy the planner")
+    ap.add_argument("--truth-every", type=float, default=0.1,
+                    help="s between the instants at which the whole fleet's true bodies "
+                    "are checked against each other")
     ap.add_argument("--profile-rate", type=int, default=50, help="py-spy samples per s")
     ap.add_argument("--json", help="write the results here")
     ap.add_argument("--keep-logs", action="store_true")
@@ -113,6 +117,7 @@ def start(a, n: int, hz: float, tmp: Path, fleet, env) -> tuple[list, object]:
         f = parts.params_file(tmp / f"{name}.yaml", name, {
             "plant_file": str(plant), "agv_ids": g, "start_nodes": [starts[x] for x in g],
             "rate_hz": hz, "jitter": 0.1, "seed": a.seed + k, "check_hz": 1.0,
+            "truth_file": str(tmp / f"{name}_truth.jsonl"), "truth_every_s": a.truth_every,
             "tick_hz": a.tick_hz or min(100.0, max(20.0, 10.0 * hz))})
         emulators.append(fleet.start(name, ros_env.node_command(
             "agv_emulator_node", "-r", f"__node:={name}", "--params-file", str(f)), env,
@@ -125,7 +130,7 @@ def start(a, n: int, hz: float, tmp: Path, fleet, env) -> tuple[list, object]:
     f = parts.params_file(tmp / "planner.yaml", "planner", planner)
     proc = fleet.start("planner", ros_env.node_command("planner_node", "--params-file",
                                                        str(f)), env)
-    return emulators, proc
+    return emulators, proc, plant
 
 
 def run_case(a, n: int, hz: float) -> dict:
@@ -136,13 +141,16 @@ def run_case(a, n: int, hz: float) -> dict:
     fleet = processes.Fleet(log_dir=logs)
     t0 = time.monotonic()
     try:
-        emulators, planner = start(a, n, hz, tmp, fleet, env)
+        emulators, planner, plant = start(a, n, hz, tmp, fleet, env)
         run = parts.Run(emulators, fleet, n)
         warm = run.warm_up(a.warmup)
         startup = time.monotonic() - t0
         spy = parts.start_py_spy(planner.popen.pid, a.duration, a.profile_rate, tmp) \
             if a.profile else None
         res = run.measure(a.duration, planner)
+        res["whole_fleet"] = parts.whole_fleet_check(
+            [tmp / f"agv_emulator_{k}_truth.jsonl" for k in range(len(emulators))], plant,
+            *res.pop("window_wall_s"))
         if spy is not None:
             res["profile"] = parts.profile_summary(spy, res["cycles"]["seen"] or 1,
                                                    a.profile_rate, res["planner_cpu_s"])
@@ -151,6 +159,7 @@ def run_case(a, n: int, hz: float) -> dict:
         if not a.keep_logs:
             shutil.rmtree(tmp, ignore_errors=True)
     return {"agvs": n, "rate_hz": hz, "solver": a.solver, "period_s": a.period,
+            "truth_every_s": a.truth_every,
             "planner_params": a.planner,
             "startup_s": round(startup, 1), "warm_up": warm,
             "logs": str(logs) if a.keep_logs else None, **res}
@@ -181,8 +190,13 @@ def show(r: dict) -> None:
     print(f"  distance driven by the true bodies in the window: {r.get('distance_m')} m "
           f"({(r.get('distance_m') or 0) / max(1e-9, r['window_s'] * r['agvs']):.3f} m/s "
           "per AGV)")
-    print(f"  closest two true bodies of the whole fleet, every 10 s: "
-          f"{r['closest_true_pairs_m']} m")
+    w = r["whole_fleet"]
+    print(f"  whole fleet, true bodies at {w['instants']} instants {r['truth_every_s']} s apart "
+          f"(every emulator's exact poses): closest centres {w['min_centre_m']} m, "
+          f"smallest gap {w['min_gap_m']} m; below the safety distance {w['near']} "
+          f"(pairs {w['pairs_near']}), touching {w['contacts']}")
+    for v in w["worst"][:10]:
+        print(f"    {v}")
     print(f"  UDP receive-buffer drops: {r['udp_receive_buffer_errors']}; emulator "
           f"refusals {r['refused']}; near misses (true bodies, per emulator process) "
           f"{r['near_misses']}, closest {closest} m; mock AGV jumps on taking a command "

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import queue
 import re
@@ -151,18 +152,6 @@ class Run:
         return {"s": round(time.monotonic() - t0, 1), "cycle": last.get("cycle"),
                 "without_task": last.get("without_task")}
 
-    def closest_pair(self) -> float | None:
-        """The smallest centre distance between any two true bodies of every emulator now
-        (each emulator checks only its own AGVs against each other)."""
-        from scipy.spatial import cKDTree
-
-        xy = [p[:2] for k in range(len(self.readers))
-              for p in self.ask(k, cmd="truth")["poses"].values()]
-        if len(xy) < 2:
-            return None
-        d, _ = cKDTree(np.array(xy)).query(np.array(xy), k=2)
-        return round(float(d[:, 1].min()), 3)
-
     def measure(self, duration_s: float, planner) -> dict:
         for k in range(len(self.readers)):
             self.ask(k, cmd="report", reset=True)
@@ -170,10 +159,8 @@ class Run:
             time.time()
         n0 = len(self.statuses)
         end = time.monotonic() + duration_s
-        closest = []
         while time.monotonic() < end:
             self._pump(0, min(10.0, end - time.monotonic()))
-            closest.append(self.closest_pair())
         w1, cpu1, udp1 = time.time(), processes.process_cpu_s(self.fleet), \
             processes.udp_receive_errors()
         rss, hwm = _tree_rss_mb(planner.popen.pid)
@@ -181,13 +168,74 @@ class Run:
         out = merge(reps, [s for s in self.statuses[n0:] if s["cycle"] > 0], self.n)
         cpu = cpu1.get("planner", 0.0) - cpu0.get("planner", 0.0)
         emu = sum(v - cpu0.get(k, 0.0) for k, v in cpu1.items() if k.startswith("agv_emu"))
-        out.update(closest_true_pairs_m=closest, window_s=round(w1 - w0, 1),
+        out.update(window_s=round(w1 - w0, 1), window_wall_s=[w0, w1],
                    planner_cpu_s=round(cpu, 1),
                    planner_cpu_pct=round(100 * cpu / max(1e-9, w1 - w0)),
                    planner_rss_mb=rss, planner_hwm_mb=hwm, emulator_cpu_s=round(emu, 1),
                    udp_receive_buffer_errors=None if udp0 is None or udp1 is None
                    else udp1 - udp0)
         return out
+
+
+def whole_fleet_check(truth_files: list[Path], plant_file: Path, t0: float, t1: float
+                      ) -> dict:
+    """The true bodies of every emulator against each other at each truth-grid instant in
+    [t0, t1] that every emulator wrote (the emulators' ``truth_file``: exact poses at the
+    same instants of one clock), with the independent checker of the simulator
+    (:class:`~agv_fleet_manager.sim.measure.PlaneMeter`: centres closer than the safety
+    distance, bodies that touch)."""
+    from agv_fleet_manager.core.plant import load_plant
+    from agv_fleet_manager.sim.measure import PlaneMeter
+
+    grid: dict[float, dict] = defaultdict(dict)
+    owner: dict[str, int] = {}
+    for k, path in enumerate(truth_files):
+        try:
+            lines = path.read_text(encoding="utf-8").splitlines()
+        except OSError:
+            lines = []
+        for ln in lines:
+            try:
+                row = json.loads(ln)
+            except ValueError:
+                continue  # a line cut short when its emulator stopped
+            if t0 <= row["t"] <= t1:
+                grid[row["t"]][k] = row["p"]
+                for a in row["p"]:
+                    owner[a] = k
+    plant = load_plant(plant_file)
+    full = sorted(t for t, per in grid.items() if len(per) == len(truth_files))
+    out = {"instants": len(full), "incomplete_instants": len(grid) - len(full),
+           "near": 0, "contacts": 0, "pairs_near": 0, "min_centre_m": None,
+           "min_gap_m": None, "worst": []}
+    if not full:
+        return out
+    keys = sorted(owner)
+    meter = PlaneMeter(plant.params.safety_distance_m,
+                       [plant.footprint(a.split("#")[0]) for a in keys])
+    row_of = {a: i for i, a in enumerate(keys)}
+    pairs: dict[tuple[str, str], dict] = {}
+    lo_c = lo_g = math.inf
+    for t in full:
+        poses = {a: p for per in grid[t].values() for a, p in per.items()}
+        names = list(poses)
+        arr = np.array([poses[a] for a in names], dtype=float)
+        inst = meter.measure(arr[:, :2], arr[:, 2], np.array([row_of[a] for a in names]))
+        lo_c, lo_g = min(lo_c, inst.min_centre_m), min(lo_g, inst.min_gap_m)
+        out["near"] += len(inst.near)
+        out["contacts"] += len(inst.contact)
+        for i, j in inst.near | inst.contact:
+            a, b = sorted((names[i], names[j]))
+            d = inst.centre_m[(i, j)]
+            if (a, b) not in pairs or d < pairs[(a, b)]["centre_m"]:
+                pairs[(a, b)] = {"t": t, "a": a, "b": b, "centre_m": round(d, 3),
+                                 "gap_m": round(inst.gap_m[(i, j)], 3),
+                                 "contact": (i, j) in inst.contact,
+                                 "same_process": owner[a] == owner[b]}
+    out.update(pairs_near=len(pairs), min_centre_m=round(lo_c, 3) if lo_c < math.inf
+               else None, min_gap_m=round(lo_g, 3) if lo_g < math.inf else None,
+               worst=sorted(pairs.values(), key=lambda v: v["centre_m"])[:20])
+    return out
 
 
 def merge(reports: list[dict], statuses: list[dict], n: int) -> dict:

@@ -309,7 +309,10 @@ def _node_load(results: Path) -> list[str]:
          "adds the state's age when the cycle took it: up to a report interval). *instant*: "
          "from the command's stamp (its first waypoint: the last time step before it was "
          "sent) to its arrival. The plan itself is for `plan_ahead_s` or more after the "
-         "cycle's instant. CPU: the planner's process tree during the window.",
+         "cycle's instant. CPU: the planner's process tree during the window. Near misses "
+         "and closest bodies: the whole fleet's true bodies (every emulator's exact poses "
+         "at the same instants, every 0.1 s; results before 2026-12-17: each emulator's "
+         "own AGVs, and the whole fleet every 10 s).",
          "",
          "| AGVs x Hz | solver | cycles (published / late / held) | AGVs commanded per "
          "published cycle | due p50 / p99 ms | used state p50 / p99 ms | instant p50 / p99 "
@@ -320,8 +323,11 @@ def _node_load(results: Path) -> list[str]:
         c, lat = r.get("cycles", {}), r.get("latency_ms", {})
         ins, used = lat.get("instant", {}), lat.get("used_state", {})
         dds, due = lat.get("dds_cb", {}), lat.get("due", {})
-        closest = min((v["centre_m"] for v in r.get("violations", [])),
-                      default=min(r.get("closest_true_pairs_m") or [float("nan")]))
+        whole = r.get("whole_fleet") or {}
+        closest, near = whole.get("min_centre_m"), whole.get("near", r.get("near_misses"))
+        if closest is None:  # results from before the whole-fleet truth grid
+            closest = min((v["centre_m"] for v in r.get("violations", [])),
+                          default=min(r.get("closest_true_pairs_m") or [float("nan")]))
         solver = r.get("solver", meta.get("solver"))
         params = r.get("planner_params") or {}
         if params:
@@ -337,7 +343,7 @@ def _node_load(results: Path) -> list[str]:
                  f"{ins.get('p99')} | {dds.get('p50')} / {dds.get('p99')} | "
                  f"{r.get('planner_cpu_pct')} % of a core | "
                  f"{r.get('planner_rss_mb')} ({r.get('planner_hwm_mb')}) | "
-                 f"{r.get('refused')} | {r.get('near_misses')} | {closest} | {per} |")
+                 f"{r.get('refused')} | {near} | {closest} | {per} |")
     if meta:
         L += ["", f"Code {meta.get('commit', '?')}, {meta.get('machine', '')}.", ""]
         L += [f"- {n}" for n in meta.get("notes", [])]

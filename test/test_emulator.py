@@ -176,3 +176,73 @@ def test_the_distance_the_true_bodies_drove_is_summed_over_the_checks():
     m.check(1.0, keys, np.array([[3.0, 4.0], [10.0, 0.0]]), yaw, fp)
     m.check(2.0, keys, np.array([[3.0, 4.0], [10.0, 1.0]]), yaw, fp)
     assert m.report(2.0)["distance_m"] == pytest.approx(6.0)
+
+
+def test_the_truth_grid_gives_every_bodys_exact_pose_at_the_clocks_grid_instants():
+    """Whatever times the host calls the emulator at, the truth grid hands out every body's
+    pose at exactly k * every_s (as an emulator asked at those very instants has it), before
+    anything moves an AGV past one: emulators in several processes sample the same
+    instants (benchmarks/node_load.py checks the whole fleet from them)."""
+    import numpy as np
+
+    from agv_fleet_manager.control.messages import CommandSpec, WaypointSpec
+
+    cells, a = _emulator()
+    _, b = _emulator()
+
+    def go(agv, t):
+        c0 = a.units[agv].vehicle.cell
+        path = [c0]
+        for _ in range(3):
+            path.append(next(y for x, y in sorted(cells.directed_moves) if x == path[-1]
+                             and y not in path))
+        return CommandSpec(agv, 1, t, tuple(WaypointSpec(t + k, *map(float, cells.xy[c]), c)
+                                            for k, c in enumerate(path)), 3.0, False)
+
+    got = []
+    a.truth_grid(0.25, lambda t, keys, xy, yaw: got.append((t, keys, xy.copy(), yaw.copy())),
+                 0.1)
+    for emu in (a, b):
+        assert emu.on_command("agv01", go("agv01", 0.1), 0.1) == ""
+    want = []
+    for t in (0.25, 0.5, 0.75):
+        want.append((t, *b.true_xy(t)))
+    assert b.on_command("agv02", go("agv02", 0.9), 0.9) == ""
+    for t in (1.0, 1.25, 1.5):
+        want.append((t, *b.true_xy(t)))
+    a.due(0.37)
+    a.due(0.8)
+    assert a.on_command("agv02", go("agv02", 0.9), 0.9) == ""  # hands out 0.25 .. 0.75 first
+    assert [g[0] for g in got] == [0.25, 0.5, 0.75]
+    a.due(1.33)
+    a.check(1.61)
+    assert [g[0] for g in got] == [w[0] for w in want]
+    for (t, k1, xy1, yaw1), (_, k2, xy2, yaw2) in zip(got, want):
+        assert k1 == k2 and np.allclose(xy1, xy2, atol=1e-9) and np.allclose(yaw1, yaw2), t
+    moved = [np.linalg.norm(g[2][0] - got[0][2][0]) for g in got]
+    assert moved[-1] > 0.5  # agv01 drove between the instants
+
+
+def test_the_whole_fleet_check_merges_the_emulators_truth_files_instant_by_instant(tmp_path):
+    """benchmarks/node_load.py: bodies of different emulators closer than the safety
+    distance at one instant are found; instants one emulator lacks, and a line cut short
+    when it stopped, are left out."""
+    import json
+
+    from benchmarks.node_load_parts import whole_fleet_check
+
+    def write(name, rows):
+        p = tmp_path / name
+        p.write_text("".join(json.dumps({"t": t, "p": poses}) + "\n" for t, poses in rows)
+                     + '{"t": 3.0, "p": {"agv0')
+        return p
+
+    f0 = write("0.jsonl", [(1.0, {"agv01": [0.0, 0.0, 0.0]}), (2.0, {"agv01": [0.0, 0.0, 0.0]})])
+    f1 = write("1.jsonl", [(1.0, {"agv02": [5.0, 0.0, 0.0]}), (2.0, {"agv02": [1.0, 0.0, 0.0]}),
+                           (2.5, {"agv02": [0.1, 0.0, 0.0]})])
+    r = whole_fleet_check([f0, f1], PAPER, 0.0, 10.0)
+    assert r["instants"] == 2 and r["incomplete_instants"] == 1
+    assert r["near"] == 1 and r["pairs_near"] == 1 and r["min_centre_m"] == 1.0
+    w = r["worst"][0]
+    assert (w["t"], w["a"], w["b"], w["same_process"]) == (2.0, "agv01", "agv02", False)
+    assert whole_fleet_check([f0, f1], PAPER, 0.0, 1.5)["near"] == 0

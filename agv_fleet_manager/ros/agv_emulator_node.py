@@ -12,7 +12,11 @@ each other (independent of the planner). Several processes: give each its own no
 
 JSON lines on stdout: ``ready``, ``status``, ``diagnostics``, ``command`` (with
 ``emit_commands``), ``ok`` (a stdin command done, with what happened), ``report``,
-``truth``, ``error``. JSON lines on stdin (``agv`` omitted: every AGV):
+``truth``, ``error``. With ``truth_file``, every body's true pose at each instant
+``k * truth_every_s`` of the clock goes to that file (exact: see
+:meth:`~agv_fleet_manager.sim.emulator.Emulator.truth_grid`), so that the true bodies of
+several emulator processes can be checked against each other. JSON lines on stdin (``agv``
+omitted: every AGV):
 ``{"cmd": "fault", "agv": "agv01", "drop": 0.5, "delay_s": 1.0}`` (merged into its faults;
 ``jump`` and ``share_id`` take ``[x, y]`` or ``"random"``), ``{"cmd": "clear", "agv": ...}``,
 ``{"cmd": "rate", "agv": ..., "rate_hz": 1.0, "jitter": 0.2}``,
@@ -61,6 +65,9 @@ class AgvEmulatorNode(Node):
                             {a: plant.footprint(a) for a in starts}, now, cfg.seed)
         for agv, changes in cfg.faults:
             self.emu.set_faults(agv, changes, now)
+        if cfg.truth_file:
+            self._truth = open(cfg.truth_file, "a", encoding="utf-8")  # noqa: SIM115
+            self.emu.truth_grid(cfg.truth_every_s, self._write_truth, now)
         self._out = out or sys.stdout
         self._lock = threading.Lock()
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
@@ -111,6 +118,13 @@ class AgvEmulatorNode(Node):
         self.create_timer(1.0 / cfg.tick_hz, self._tick)
         if cfg.check_hz > 0:
             self.create_timer(1.0 / cfg.check_hz, lambda: self.emu.check(self._now_s()))
+
+    def _write_truth(self, t: float, keys, xy, yaw) -> None:
+        """One grid instant of the truth file: ``{"t": t, "p": {key: [x, y, yaw]}}``."""
+        poses = {k: [round(float(xy[i, 0]), 4), round(float(xy[i, 1]), 4),
+                     round(float(yaw[i]), 4)] for i, k in enumerate(keys)}
+        self._truth.write(json.dumps({"t": round(t, 6), "p": poses}) + "\n")
+        self._truth.flush()
 
     def _now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9

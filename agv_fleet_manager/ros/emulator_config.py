@@ -41,6 +41,10 @@ EMULATOR_PARAMS: tuple[ParamSpec, ...] = (
               "resolution", "float", (10.0, 1000.0)),
     ParamSpec("check_hz", 10.0, "independent safety check of the true bodies (Hz; 0: off)",
               "float", (0.0, 100.0)),
+    ParamSpec("truth_file", "", "write every body's true pose at each grid instant of the "
+              "clock to this file, as JSON lines (empty: off)", "str"),
+    ParamSpec("truth_every_s", 0.2, "the grid of truth_file: instants k * this (s)", "float",
+              (0.01, 3600.0)),
     ParamSpec("watch_planner", True, "relay /planner/status and /diagnostics as JSON lines "
               "(and pair each plan's input states with its commands for the latency)", "bool"),
     ParamSpec("emit_commands", False, "print every received command as a JSON line", "bool"),
@@ -61,6 +65,8 @@ class EmulatorConfig:
     faults: tuple[tuple[str, Mapping[str, Any]], ...]  # (AGV, changes) per entry
     tick_hz: float
     check_hz: float
+    truth_file: str
+    truth_every_s: float
     watch_planner: bool
     emit_commands: bool
     agv_topic_prefix: str
@@ -170,6 +176,7 @@ def emulator_config_from_params(values: Mapping[str, Any],
         plant_file=p["plant_file"], agv_ids=ids, start_nodes=tuple(starts),
         rates_hz=tuple((a, own.get(a, p["rate_hz"])) for a in ids), jitter=p["jitter"],
         seed=p["seed"], faults=check_faults(p["faults"], ids), tick_hz=p["tick_hz"],
-        check_hz=p["check_hz"], watch_planner=p["watch_planner"],
+        check_hz=p["check_hz"], truth_file=p["truth_file"],
+        truth_every_s=p["truth_every_s"], watch_planner=p["watch_planner"],
         emit_commands=p["emit_commands"], agv_topic_prefix=p["agv_topic_prefix"].rstrip("/"),
         frame_id=p["frame_id"])

@@ -25,6 +25,12 @@ the speed), ``off_route`` (leaves its commanded cells at the first branch). Acti
 parked vehicle at ``(x, y)`` or a random free cell publishing under this AGV's id; None
 removes it). :class:`~agv_fleet_manager.sim.emulator_metrics.Metrics` records what was
 sent and received and checks the true bodies against each other.
+
+Truth grid (:meth:`Emulator.truth_grid`): every body's true pose at the instants
+``k * every_s`` of the clock, exactly, whatever the host's timers do: before anything moves an
+AGV past a grid instant, every body is taken to that instant and handed to the sink. Emulators
+in several processes on one clock thus sample the same instants, and their samples can be
+checked against each other (``benchmarks/node_load.py`` does).
 """
 
 from __future__ import annotations
@@ -201,6 +207,23 @@ class Emulator:
         self._seq = 0
         for u in self.units.values():
             self._push(u)
+        self._grid_s = 0.0
+        self._next_grid = math.inf
+        self._sink: Callable | None = None
+
+    def truth_grid(self, every_s: float, sink: Callable, now_s: float) -> None:
+        """From now on, call ``sink(t, keys, xy, yaw)`` with every body's true pose at each
+        instant ``t = k * every_s`` (k an integer) as the clock passes it (see the module)."""
+        every_s = check_number(every_s, "truth grid interval (s)", 0.01, 3600.0)
+        self._grid_s, self._sink = every_s, sink
+        self._next_grid = math.ceil(now_s / every_s - 1e-9) * every_s
+
+    def _catch_up(self, now_s: float) -> None:
+        """Hand the sink every grid instant up to ``now_s`` before anything moves past it."""
+        while self._next_grid <= now_s + 1e-9:
+            t = self._next_grid
+            self._next_grid = (round(t / self._grid_s) + 1) * self._grid_s
+            self._sink(t, *self._poses(t))
 
     def _unit(self, key: str, publish_as: str, cell: CellId, rate_hz: float, jitter: float,
               now_s: float, mover: FreeMover | None = None) -> EmulatedAgv:
@@ -224,6 +247,7 @@ class Emulator:
 
     def due(self, now_s: float) -> list:
         """The states to publish at ``now_s`` (each under its ``agv_id``), in order."""
+        self._catch_up(now_s)
         out = []
         while self._heap and self._heap[0][0] <= now_s + 1e-9:
             _, _, key, version = heapq.heappop(self._heap)
@@ -242,6 +266,7 @@ class Emulator:
         """Hand ``cmd`` (for ``agv``, received at ``now_s``; by DDS at ``dds_recv_s``) to its
         AGV as its faults allow; returns '' (accepted), 'ignored' or the vehicle's reason
         for refusing it."""
+        self._catch_up(now_s)
         u = self.units[agv]
         before = u.pose(now_s)
         self.metrics.command(agv, cmd, now_s, before, dds_recv_s=dds_recv_s)
@@ -267,6 +292,7 @@ class Emulator:
         if u is None or u.key != u.publish_as:
             raise ValueError(f"no emulated AGV {agv!r}; this emulator has "
                              f"{self.agv_ids()[:20]}")
+        self._catch_up(now_s)
         u.faults, actions = update_faults(u.faults, changes, agv)
         done = [x for x in [u.set_motion(now_s)] if x]
         if "jump" in actions:
@@ -333,6 +359,10 @@ class Emulator:
 
     def true_xy(self, now_s: float) -> tuple[list[str], np.ndarray, np.ndarray]:
         """(unit keys, true centres (n, 2), headings (n,)) of every body now."""
+        self._catch_up(now_s)
+        return self._poses(now_s)
+
+    def _poses(self, now_s: float) -> tuple[list[str], np.ndarray, np.ndarray]:
         keys = list(self.units)
         poses = np.array([self.units[k].pose(now_s) for k in keys], dtype=float).reshape(-1, 3)
         return keys, poses[:, :2], poses[:, 2]
