@@ -194,14 +194,17 @@ def whole_fleet_check(truth_files: list[Path], plant_file: Path, t0: float, t1: 
             lines = path.read_text(encoding="utf-8").splitlines()
         except OSError:
             lines = []
+        keys: list[str] = []
         for ln in lines:
             try:
                 row = json.loads(ln)
             except ValueError:
                 continue  # a line cut short when its emulator stopped
-            if t0 <= row["t"] <= t1:
-                grid[row["t"]][k] = row["p"]
-                for a in row["p"]:
+            keys = row.get("k", keys)
+            if t0 <= row["t"] <= t1 and len(row["v"]) == 3 * len(keys):
+                v = row["v"]
+                grid[row["t"]][k] = {a: v[3 * i:3 * i + 3] for i, a in enumerate(keys)}
+                for a in keys:
                     owner[a] = k
     plant = load_plant(plant_file)
     full = sorted(t for t, per in grid.items() if len(per) == len(truth_files))

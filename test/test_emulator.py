@@ -231,10 +231,11 @@ def test_the_whole_fleet_check_merges_the_emulators_truth_files_instant_by_insta
 
     from benchmarks.node_load_parts import whole_fleet_check
 
-    def write(name, rows):
+    def write(name, rows):  # as the emulator node writes it: keys when they change
         p = tmp_path / name
-        p.write_text("".join(json.dumps({"t": t, "p": poses}) + "\n" for t, poses in rows)
-                     + '{"t": 3.0, "p": {"agv0')
+        p.write_text("".join(json.dumps({"t": t, "v": [x for v in poses.values() for x in v]}
+                                        | ({"k": list(poses)} if i == 0 else {})) + "\n"
+                             for i, (t, poses) in enumerate(rows)) + '{"t": 3.0, "v": [1.')
         return p
 
     f0 = write("0.jsonl", [(1.0, {"agv01": [0.0, 0.0, 0.0]}), (2.0, {"agv01": [0.0, 0.0, 0.0]})])

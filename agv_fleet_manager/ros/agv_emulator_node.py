@@ -32,6 +32,7 @@ import queue
 import sys
 import threading
 
+import numpy as np
 import rclpy
 from agv_fleet_msgs.msg import AgvState, PlannerStatus, RouteCommand
 from diagnostic_msgs.msg import DiagnosticArray
@@ -66,7 +67,8 @@ class AgvEmulatorNode(Node):
         for agv, changes in cfg.faults:
             self.emu.set_faults(agv, changes, now)
         if cfg.truth_file:
-            self._truth = open(cfg.truth_file, "a", encoding="utf-8")  # noqa: SIM115
+            self._truth = open(cfg.truth_file, "w", encoding="utf-8")  # noqa: SIM115
+            self._truth_keys: list[str] | None = None
             self.emu.truth_grid(cfg.truth_every_s, self._write_truth, now)
         self._out = out or sys.stdout
         self._lock = threading.Lock()
@@ -120,10 +122,14 @@ class AgvEmulatorNode(Node):
             self.create_timer(1.0 / cfg.check_hz, lambda: self.emu.check(self._now_s()))
 
     def _write_truth(self, t: float, keys, xy, yaw) -> None:
-        """One grid instant of the truth file: ``{"t": t, "p": {key: [x, y, yaw]}}``."""
-        poses = {k: [round(float(xy[i, 0]), 4), round(float(xy[i, 1]), 4),
-                     round(float(yaw[i]), 4)] for i, k in enumerate(keys)}
-        self._truth.write(json.dumps({"t": round(t, 6), "p": poses}) + "\n")
+        """One grid instant of the truth file: ``{"t": t, "v": [x, y, yaw, x, y, yaw, ...]}``
+        in the order of the last line that had ``"k"`` (the bodies' keys: given whenever
+        they change)."""
+        row = {"t": round(t, 6)}
+        if keys != self._truth_keys:
+            self._truth_keys = row["k"] = list(keys)
+        row["v"] = np.round(np.column_stack([xy, yaw]), 4).ravel().tolist()
+        self._truth.write(json.dumps(row) + "\n")
         self._truth.flush()
 
     def _now_s(self) -> float:
