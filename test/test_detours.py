@@ -381,3 +381,56 @@ def test_movingai_lifelong_mode_keeps_finishing_tasks(tmp_path):
     assert r["success"] is None and r["unresolved_deadlocks"] == 0
     md = "\n".join(report._movingai(res))
     assert "Lifelong" in md and "movingai_lifelong_small" in md
+
+
+def test_penalised_re_routes_per_cycle_are_limited_and_unchanged_ones_reused():
+    """A fleet that stands still (every AGV waiting) must not cost one tree over the whole
+    plant per AGV per cycle: at most ``penalised_per_cycle`` are computed, an AGV without
+    one first, then the oldest; a tree whose inputs are the same is reused without counting,
+    and is the tree a fresh computation gives."""
+    from agv_fleet_manager.control.coordination import Coordinator
+    from agv_fleet_manager.control.vehicle import Vehicle
+
+    plant = _two_way_warehouse()
+    cells = CellGraph(plant, 1.0)
+    dp = DetourSearch(cells)
+    rng = np.random.default_rng(5)
+    where = [int(c) for c in rng.choice(cells.num_cells, size=6, replace=False)]
+    goals = []
+    for c in where:
+        goal = int(rng.integers(cells.num_cells))
+        while goal in where or not np.isfinite(dp.distance(c, goal)):
+            goal = int(rng.integers(cells.num_cells))
+        goals.append(goal)
+
+    def fleet(limit):
+        vs = [Vehicle(f"a{k}", path=dp.shortest(c, g), cell=c, still_steps=5)
+              for k, (c, g) in enumerate(zip(where, goals))]
+        co = Coordinator(cells, GRID, DetourPolicy(penalised_per_cycle=limit, escapes=False,
+                                                   maneuver_after_steps=0), vs,
+                         lambda v, t: None)
+        made = []
+        real = co.dp.penalised_tree
+        co.dp.penalised_tree = lambda g, b, p: made.append(g) or real(g, b, p)
+        return co, vs, made
+
+    co, vs, made = fleet(2)
+    got = []
+    for cycle in range(4):
+        made.clear()
+        co.snapshot(cycle, float(cycle))
+        got.append(sorted(made))
+    assert [len(g) for g in got] == [2, 2, 2, 0]  # then all six are reused
+    assert sorted(got[0] + got[1] + got[2]) == sorted(goals)
+    free, _, made0 = fleet(0)  # no limit: all six at once, the same trees
+    free.snapshot(0, 0.0)
+    assert len(made0) == 6
+    for v, w in zip(vs, free.vehicles):
+        assert np.array_equal(v.pen[1][0], w.pen[1][0])
+    vs[0].still_steps = 0  # it moves: the still cells change, every other tree is out of date
+    old = sorted((v.pen_step, k) for k, v in enumerate(vs) if k > 0)
+    made.clear()
+    co.snapshot(4, 4.0)
+    assert len(made) == 2
+    assert {k for k, v in enumerate(vs) if v.pen_step == co._step} == {k for _, k in old[:2]}
+    assert all(v.pen is not None and v.pen[0] == v.path[-1] for v in vs[1:])  # kept

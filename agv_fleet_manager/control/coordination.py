@@ -49,6 +49,9 @@ class Coordinator(ManeuverRule):
         self._near = (pc.near_ptr, pc.near_idx)  # cells closer than the safety distance
         self._offered: list = []
         self._fixed: frozenset[int] = frozenset()
+        self._still_sig = b""  # the cells of the AGVs that stand still (_plan_penalised)
+        self._pen_chosen: set[int] | None = None  # None: every waiting AGV may compute
+        self._pen_spare = 0
         self._step = 0  # steps since the first snapshot (the rules do not depend on the
         self._t0: float | None = None  # plant clock's origin: a manager started late is the same)
         ManeuverRule.__init__(self)
@@ -73,6 +76,7 @@ class Coordinator(ManeuverRule):
         if self.policy.maneuver_after_steps:
             self._update_maneuvers(time_s)
         self._resolve_standoffs(occ)
+        self._plan_penalised(still)
         self._offered = []
         out = []
         for i, a in enumerate(self.vehicles):
@@ -112,7 +116,7 @@ class Coordinator(ManeuverRule):
             a.best_togo, a.no_progress_steps, a.progress_goal = togo, 0, goal
         else:
             a.no_progress_steps += self.config.execute_steps
-        pen = self._penalised(a, goal, still)
+        pen = self._penalised(i, a, goal, still)
         # Giving way: committed to the way to its refuge (no detours).
         full = [] if a.yield_to is not None else dp.alternatives(
             c, goal, ahead[1] if len(ahead) > 1 else None, pol, pen, depth=K)
@@ -128,20 +132,66 @@ class Coordinator(ManeuverRule):
                            path_gains=(dp.gains(ahead, goal, dist),
                                        *(dp.gains(p, goal, dist) for p in dets))), full
 
-    def _penalised(self, a: Vehicle, goal: int, still: np.ndarray):
+    def _plan_penalised(self, still: np.ndarray) -> None:
+        """Which waiting AGVs get a new penalised tree this cycle (``penalised_per_cycle``):
+        those whose tree's inputs changed, an AGV without a tree for its goal first, then the
+        oldest tree; the rest keep theirs."""
+        self._still_sig = np.packbits(still).tobytes()  # one object, shared by the keys
+        self._pen_chosen, self._pen_spare = None, 0
+        limit = self.policy.penalised_per_cycle
+        if not limit:
+            return
+        want = []
+        for i, a in enumerate(self.vehicles):
+            if (i in self._fixed or a.maneuver is not None or a.loop or a.done or not a.path
+                    or (a.yield_to is not None and a.index == len(a.path) - 1)
+                    or not self._waiting(a)):
+                continue
+            goal = a.path[-1]
+            if a.pen is not None and a.pen_key == self._pen_key(a, goal):
+                continue  # unchanged: reused for free
+            has = a.pen is not None and a.pen[0] == goal
+            want.append((has, a.pen_step if has else -1, i))
+        if len(want) > limit:
+            want.sort()
+            self._pen_chosen = {i for _, _, i in want[:limit]}
+        else:
+            self._pen_spare = limit - len(want)
+
+    def _pen_key(self, a: Vehicle, goal: int) -> tuple:
+        return goal, a.cell, self._still_sig
+
+    def _penalised(self, i: int, a: Vehicle, goal: int, still: np.ndarray):
         """The penalised distance tree a waiting AGV measures its progress in (and keeps for
-        ``memory_steps``, so that it does not flip-flop), or None."""
+        ``memory_steps``, so that it does not flip-flop), or None. A tree is reused while
+        its inputs are the same; at most ``penalised_per_cycle`` are computed per cycle
+        (:meth:`_plan_penalised`)."""
         pol = self.policy
         if self._waiting(a):
+            key = self._pen_key(a, goal)
+            mine = a.pen is not None and a.pen[0] == goal
+            if mine and a.pen_key == key:
+                a.pen_left = pol.memory_steps
+                return a.pen[1]
+            chosen = self._pen_chosen
+            if chosen is not None and i not in chosen:
+                if self._pen_spare > 0:
+                    self._pen_spare -= 1
+                elif mine:  # over the cycle's limit: keeps the one it has
+                    a.pen_left = pol.memory_steps
+                    return a.pen[1]
+                else:
+                    return None
             blocked = still.copy()
             blocked[a.cell] = False
             pen = self.dp.penalised_tree(goal, blocked, pol.penalty_cells)
             a.pen, a.pen_left = (goal, pen), pol.memory_steps
+            a.pen_key, a.pen_step = key, self._step
             return pen
         if a.pen is not None and a.pen[0] == goal and a.pen_left > 0:
             a.pen_left -= self.config.execute_steps
             return a.pen[1]  # keep going round what blocked it (no flip-flop)
-        a.pen = None
+        a.pen = a.pen_key = None
         return None
 
     def _home(self, a: Vehicle) -> int:

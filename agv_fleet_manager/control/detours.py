@@ -100,6 +100,13 @@ class DetourPolicy:
             AGVs' shortest ways home (if no plan is found there, twice as many).
         maneuver_max_agents: at most this many AGVs in one maneuver.
         maneuver_tries: orders of prioritized planning tried before giving up for now.
+        penalised_per_cycle: at most this many penalised re-routes are computed per cycle
+            (one shortest-path tree over the whole plant each, a few ms on a plant of 25 000
+            cells); a waiting AGV beyond that keeps the one it has (an AGV with none first,
+            then the oldest). 0: no limit. A tree whose inputs have not changed (its goal, its
+            cell and the cells of the AGVs that stand still) is reused without counting.
+            Without a limit a fleet of a thousand that stands still (every AGV waiting)
+            costs seconds per cycle, and standing makes the plans late: it never drives again.
     """
 
     neighbours: bool = True
@@ -124,6 +131,7 @@ class DetourPolicy:
     maneuver_radius: int = 6
     maneuver_max_agents: int = 24
     maneuver_tries: int = 30
+    penalised_per_cycle: int = 32
 
     def __post_init__(self):
         for name in ("penalty_cells", "parked_priority", "wait_gain", "tie_break"):
@@ -132,7 +140,8 @@ class DetourPolicy:
                 raise ValueError(f"{name} must be a number >= 0, got {v!r}")
         for name in ("stuck_steps", "wait_cap", "escape_limit", "memory_steps", "rerank_steps",
                      "livelock_steps", "keep_pusher_steps", "maneuver_after_steps",
-                     "maneuver_radius", "maneuver_max_agents", "maneuver_tries"):
+                     "maneuver_radius", "maneuver_max_agents", "maneuver_tries",
+                     "penalised_per_cycle"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"{name} must be an integer >= 0, got {v!r}")
@@ -163,6 +172,9 @@ class DetourSearch:
         self._fwd = csr_matrix((np.ones(len(moves)), (self._u, self._v)), shape=(n, n))
         self._fwd.sort_indices()
         self._rev = self._fwd.T.tocsr()
+        self._rev.sort_indices()
+        # row of each entry of the reversed graph: the cell a move enters
+        self._rev_rows = np.repeat(np.arange(n), np.diff(self._rev.indptr))
         self._trees: dict[CellId, tuple[np.ndarray, np.ndarray]] = {}
 
     def successors(self, c: CellId) -> np.ndarray:
@@ -211,11 +223,12 @@ class DetourSearch:
                        ) -> tuple[np.ndarray, np.ndarray]:
         """(distance to ``goal``, next cell toward it) when entering a ``blocked`` cell (bool
         mask) costs ``penalty_cells`` more."""
+        from scipy.sparse import csr_matrix
         from scipy.sparse.csgraph import dijkstra
 
-        g = self._rev.copy()  # edge v -> u of the reversed graph is the move u -> v
-        rows = np.repeat(np.arange(g.shape[0]), np.diff(g.indptr))
-        g.data = 1.0 + penalty_cells * blocked[rows].astype(float)
+        r = self._rev  # edge v -> u of the reversed graph is the move u -> v
+        g = csr_matrix((1.0 + penalty_cells * blocked[self._rev_rows], r.indices, r.indptr),
+                       shape=r.shape, copy=False)
         dist, pred = dijkstra(g, indices=goal, return_predecessors=True)
         return dist, pred.astype(np.int64)
 

@@ -75,6 +75,8 @@ class Vehicle:
     yield_steps: int = 0
     pen: tuple | None = None  # remembered penalised tree (goal, dist, next) and steps left
     pen_left: int = 0
+    pen_key: tuple | None = None  # what it was computed from: (goal, cell, still cells)
+    pen_step: int = -1  # the coordinator's step it was computed at
     age_steps: int = 0  # steps since it last came to rest at a goal (standoff rule "age")
     best_togo: float = math.inf  # least distance to its goal so far, and steps since then
     no_progress_steps: int = 0
