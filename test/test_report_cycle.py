@@ -144,6 +144,29 @@ def test_a_plan_ready_too_late_is_not_handed_out(paper_plant, paper_cells):
     assert not res.commands and "late" in res.not_published
 
 
+@pytest.mark.parametrize("margin_s", [0.0, 0.3])
+def test_a_plan_ahead_must_be_out_a_delivery_margin_before_its_instant(paper_plant, paper_cells,
+                                                                      margin_s):
+    """Ready 0.02 s before its instant: with no delivery margin it is handed out; with 0.3 s
+    its commands could reach some AGVs after the instant while their neighbours already
+    drive the new plan, so it is not (the AGVs keep the commands planned together)."""
+    import dataclasses
+
+    cfg, fm, rc, agvs = _setup(paper_plant, paper_cells)
+    cfg = dataclasses.replace(cfg, delivery_margin_s=margin_s)
+    for a, v in agvs.items():
+        st = v.update(0.0)
+        fm.report_state(StateReport(a, 0.0, st.x, st.y, st.speed_mps, st.status), now_s=0.0)
+    t = rc.instant(0.0, 0.5, cfg)
+    rc._last_instant = -math.inf
+    res = rc.run(0.0, cfg, clock=lambda: t - 0.02, wait=False)
+    assert res.instant_s == pytest.approx(t)
+    if margin_s:
+        assert not res.commands and "delivery_margin_s = 0.3" in res.not_published
+    else:
+        assert res.commands and not res.not_published
+
+
 def test_keep_clear_cuts_paths_towards_a_region_not_away_from_it(paper_cells, config):
     loop = RouteDatabase(paper_cells).loop("circumference")
     behind = AgvSnapshot("b", tuple(loop[0:12]))  # drives towards the region

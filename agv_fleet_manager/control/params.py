@@ -81,6 +81,12 @@ PLANNER_PARAMS: tuple[ParamSpec, ...] = (
               "instant (rounded up to whole time steps), from each AGV's position predicted "
               "along its command; 0: plan for the instant itself", "float", (0.0, 600.0),
               read_only=False),
+    ParamSpec("delivery_margin_s", 0.3, "when the cycle plans ahead (wall clock): the time "
+              "route commands take to reach every AGV and be taken (network, adapters, s); "
+              "a plan is handed out only by its instant - this + late_tolerance_s (AGVs that "
+              "took the new plan beside ones still on the old one would not be safe), and "
+              "cycles plan at least this far beyond how long recent ones took", "float",
+              (0.0, 60.0), read_only=False),
     ParamSpec("executor_batch_s", -1.0, "the node's executor pauses this long (s) before "
               "each wait, so that one pass over its thousand subscriptions takes every state "
               "that came meanwhile; < 0: 20 us per AGV, at most 50 ms", "float", (-1.0, 1.0)),
@@ -285,6 +291,7 @@ class PlannerNodeConfig:
     split_workers: int = 0
     detours: DetourPolicy | None = DetourPolicy()
     plan_ahead_s: float = 1.0
+    delivery_margin_s: float = 0.3
 
     def solver_options(self, name: str) -> dict[str, Any]:
         """Keyword options for ``get_backend(name, ...)``: ``backend_options`` (for NAME+split
@@ -322,7 +329,7 @@ def planner_config_from_params(values: Mapping[str, Any],
         off_plant_tolerance_m=p["off_plant_tolerance_m"], command_validity_s=validity,
         late_tolerance_s=p["late_tolerance_s"],
         state_sync_timeout_s=p["state_sync_timeout_s"], agv_ids=ids,
-        plan_ahead_s=p["plan_ahead_s"],
+        plan_ahead_s=p["plan_ahead_s"], delivery_margin_s=p["delivery_margin_s"],
         require_all_agvs=p["require_all_agvs"],
         agv_topic_prefix=p["agv_topic_prefix"].rstrip("/"), frame_id=p["frame_id"],
         zone_radius_m=p["zone_radius_m"], backend_options=options,

@@ -14,15 +14,18 @@ At the cycle's instant ``due`` (the timer's):
    when recent cycles took longer to get their commands out: :meth:`ReportCycle.lead_s`),
    rounded up onto the grid of time steps the commands run on: each AGV is planned from where
    its command puts it then (the tracker's prediction, with the uncertainty its state's age
-   gives: :mod:`.regions`), and the solver's deadline is cut so that the plan is out before
-   that instant (plus ``late_tolerance_s``).
+   gives: :mod:`.regions`), and the solver's deadline is cut so that the plan is out
+   ``delivery_margin_s`` before that instant (plus ``late_tolerance_s``).
 3. Plan (:meth:`.fleet.FleetManager.plan_cycle`: the controller with its deadline, the
    validator, the fallbacks).
-4. A plan ready after its instant + ``late_tolerance_s`` is not handed out (the AGVs keep
-   their commands). Otherwise the commands: for a plan ahead of now, each command starts with
-   the AGV's previous command from the last time step up to the plan's instant (the same
-   motion it is executing), so that a vehicle can take it at once; an AGV not on such a
-   command holds where it is planned from.
+4. A plan ready after its instant + ``late_tolerance_s`` (a plan ahead: after its instant −
+   ``delivery_margin_s`` + ``late_tolerance_s``) is not handed out: the AGVs keep their
+   commands, which were planned together. Handed out later, some AGVs would take the new
+   plan after its instant while their neighbours already drive it (or the other way round):
+   each plan is safe, the mix of the two is not. Otherwise the commands: for a plan ahead
+   of now, each command starts with the AGV's previous command from the last time step up
+   to the plan's instant (the same motion it is executing), so that a vehicle can take it
+   at once; an AGV not on such a command holds where it is planned from.
 """
 
 from __future__ import annotations
@@ -42,9 +45,8 @@ STATE_WAIT_SHARE = 0.1
 #: node-clock seconds kept free between the solver's deadline and the plan's instant
 PUBLISH_MARGIN_S = 0.05
 #: the lead covers the slowest of the last LEAD_WINDOW cycles (from the instant to commands
-#: sent) plus this, for the commands to reach the AGVs (s)
+#: sent) plus ``delivery_margin_s``, for the commands to reach the AGVs
 LEAD_WINDOW = 10
-DELIVERY_MARGIN_S = 0.3
 #: while the clock stands still (lockstep), the state wait goes on in slices of this (wall
 #: s), each ending with a look at the clock
 STILL_CLOCK_SLICE_S = 0.05
@@ -88,9 +90,9 @@ class ReportCycle:
 
     def lead_s(self, cfg: PlannerNodeConfig) -> float:
         """How far ahead of the cycle instant to plan: ``plan_ahead_s``, or more when recent
-        cycles took longer to hand their commands out (plus DELIVERY_MARGIN_S for them to
-        reach the AGVs), at most a period."""
-        need = max(self._took, default=0.0) + DELIVERY_MARGIN_S
+        cycles took longer to hand their commands out (plus ``delivery_margin_s`` for them
+        to reach the AGVs), at most a period."""
+        need = max(self._took, default=0.0) + cfg.delivery_margin_s
         return min(max(cfg.plan_ahead_s, need), cfg.planning.period_s)
 
     def instant(self, due_s: float, now_s: float, cfg: PlannerNodeConfig) -> float:
@@ -136,9 +138,11 @@ class ReportCycle:
             self.desk.step(t, self.desk.unavailable(t, stale_s))
         self.cycle += 1
         deadline = cfg.deadline_s
-        if ahead:  # the plan must be out before its instant (+ the tolerance)
-            deadline = max(MIN_DEADLINE_S, min(deadline, t + cfg.late_tolerance_s
-                                               - PUBLISH_MARGIN_S - clock()))
+        # a plan ahead must be out a delivery margin before its instant (+ the tolerance)
+        latest = cfg.late_tolerance_s - (cfg.delivery_margin_s if ahead else 0.0)
+        if ahead:
+            deadline = max(MIN_DEADLINE_S, min(deadline, t + latest - PUBLISH_MARGIN_S
+                                               - clock()))
         if taking is not None:
             taking()
         decision = m.plan_cycle(t, self.cycle, stale_after_s=stale_s,
@@ -155,12 +159,14 @@ class ReportCycle:
             return res
         now = clock()
         res.late_s = now - t
-        if res.late_s > cfg.late_tolerance_s:
+        if res.late_s > latest:
             m.discard()
+            margin = (f" - delivery_margin_s = {cfg.delivery_margin_s}: the commands could "
+                      "reach some AGVs after the instant" if ahead else "")
             res.not_published = (
-                f"plan for t = {t:.3f} s ready {res.late_s:.3f} s late (> late_tolerance_s = "
-                f"{cfg.late_tolerance_s}); not published, the AGVs keep their previous "
-                "commands")
+                f"plan for t = {t:.3f} s ready {res.late_s:.3f} s after its instant (> "
+                f"late_tolerance_s = {cfg.late_tolerance_s}{margin}); not published, the "
+                "AGVs keep their previous commands")
             return res
         cmds = build_commands(out.plan, t, m.cells, planning.dt_s, cfg.command_validity_s,
                               self.cycle, cfg.frame_id)

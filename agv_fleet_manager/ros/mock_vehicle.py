@@ -18,8 +18,6 @@ import math
 import weakref
 from dataclasses import dataclass
 
-import numpy as np
-
 from ..control.messages import (
     EPS_T,
     STATUS_ERROR,
@@ -215,38 +213,47 @@ class MockAgv:
 
     def update(self, now_s: float) -> AgvStateSpec:
         """Move along the command up to ``now_s`` (or its expiry) and report the state."""
-        cmd = self.cmd
-        if cmd is not None:
-            t = min(now_s, cmd.expires_s)
-            wps = cmd.waypoints
-            while self.k + 1 < len(wps) and wps[self.k + 1].stamp_s <= t + EPS_T:
-                a, b = wps[self.k].cell, wps[self.k + 1].cell
-                if a != b:
-                    self.moves.append((a, b))
-                self.k += 1
-                self.cell = b
-            a = wps[self.k]
-            nxt = wps[self.k + 1] if self.k + 1 < len(wps) else None
-            # between the waypoints' own positions (the cells' centres, or a place in the
-            # cell where a hold keeps it: never a jump back to the centre)
-            p0 = np.array((a.x, a.y)) if a.cell == self.cell else self.cells.xy[self.cell]
-            if nxt is not None and nxt.cell != a.cell and t >= a.stamp_s - EPS_T:
-                p1 = np.array((nxt.x, nxt.y))
-                f = min(1.0, max(0.0, (t - a.stamp_s) / (nxt.stamp_s - a.stamp_s)))
-                self.xy = (float(p0[0] + f * (p1[0] - p0[0])), float(p0[1] + f * (p1[1] - p0[1])))
-                self.target = nxt.cell
-                self.yaw = math.atan2(p1[1] - p0[1], p1[0] - p0[0])
-                self.speed = float(math.hypot(*(p1 - p0))) / (nxt.stamp_s - a.stamp_s)
-                self.status = STATUS_MOVING
-            else:
-                self.xy = (float(p0[0]), float(p0[1]))
-                self.target = None
-                self.speed = 0.0
-                self.status = STATUS_HOLDING
-            if now_s >= cmd.expires_s - EPS_T:
-                self._stop(STATUS_HOLDING, f"plan {cmd.plan_id} expired at "
-                           f"{cmd.expires_s:.3f} s (no newer plan: planner lost?); stopped")
+        self.advance(now_s)
         return self.state(now_s)
+
+    def advance(self, now_s: float) -> None:
+        """Move along the command up to ``now_s`` (or its expiry): ``xy`` and ``yaw`` are
+        where it is then."""
+        cmd = self.cmd
+        if cmd is None:
+            return
+        t = min(now_s, cmd.expires_s)
+        wps = cmd.waypoints
+        while self.k + 1 < len(wps) and wps[self.k + 1].stamp_s <= t + EPS_T:
+            a, b = wps[self.k].cell, wps[self.k + 1].cell
+            if a != b:
+                self.moves.append((a, b))
+            self.k += 1
+            self.cell = b
+        a = wps[self.k]
+        nxt = wps[self.k + 1] if self.k + 1 < len(wps) else None
+        # between the waypoints' own positions (the cells' centres, or a place in the
+        # cell where a hold keeps it: never a jump back to the centre)
+        if a.cell == self.cell:
+            x0, y0 = a.x, a.y
+        else:
+            x0, y0 = (float(v) for v in self.cells.xy[self.cell])
+        if nxt is not None and nxt.cell != a.cell and t >= a.stamp_s - EPS_T:
+            x1, y1 = nxt.x, nxt.y
+            f = min(1.0, max(0.0, (t - a.stamp_s) / (nxt.stamp_s - a.stamp_s)))
+            self.xy = (float(x0 + f * (x1 - x0)), float(y0 + f * (y1 - y0)))
+            self.target = nxt.cell
+            self.yaw = math.atan2(y1 - y0, x1 - x0)
+            self.speed = math.hypot(x1 - x0, y1 - y0) / (nxt.stamp_s - a.stamp_s)
+            self.status = STATUS_MOVING
+        else:
+            self.xy = (float(x0), float(y0))
+            self.target = None
+            self.speed = 0.0
+            self.status = STATUS_HOLDING
+        if now_s >= cmd.expires_s - EPS_T:
+            self._stop(STATUS_HOLDING, f"plan {cmd.plan_id} expired at "
+                       f"{cmd.expires_s:.3f} s (no newer plan: planner lost?); stopped")
 
     def state(self, now_s: float) -> AgvStateSpec:
         edge = ("", "", 0.0)

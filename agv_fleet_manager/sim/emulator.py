@@ -8,9 +8,10 @@ speed_mps)`` (the node passes the mock AGV's
 :class:`~agv_fleet_manager.ros.mock_vehicle.MockAgv`: this layer may not import ``ros``). Its
 protocol: ``on_command(cmd, now_s) -> (accepted, why)``, ``update(now_s) -> state`` (a frozen
 dataclass with ``agv_id, stamp_s, x, y, yaw, speed_mps, status, cell, edge_*``) and the
-attribute ``cell`` (read; ``target`` and ``cmd`` too where it has them). A fault that makes
-an AGV disobey, or a jump off the lane cells, hands its motion to a :class:`FreeMover` until
-it is cleared (it hands back on reaching a cell).
+attribute ``cell`` (read; ``target`` and ``cmd`` too where it has them); optionally
+``advance(now_s)`` (moves it as ``update`` does, no state) with ``xy`` and ``yaw``. A fault
+that makes an AGV disobey, or a jump off the lane cells, hands its motion to a
+:class:`FreeMover` until it is cleared (it hands back on reaching a cell).
 
 Reporting: an AGV measures its state every ``1/rate_hz`` s times ``1 ± jitter`` (uniform),
 from a random phase. Faults (:class:`Faults`) decide what goes out: ``drop`` (probability a
@@ -110,7 +111,11 @@ class EmulatedAgv:
         m = self._move(now_s)
         if m is not None:
             return (*m.xy, m.yaw)
-        s = self.vehicle.update(now_s)
+        v = self.vehicle
+        if hasattr(v, "advance"):  # moves it without making a state
+            v.advance(now_s)
+            return v.xy[0], v.xy[1], v.yaw
+        s = v.update(now_s)
         return s.x, s.y, s.yaw
 
     def state(self, now_s: float):

@@ -23,6 +23,7 @@ planner:
     late_tolerance_s: 0.25       # a plan later than this (s) is dropped; AGVs keep the last one
     state_sync_timeout_s: 0.5    # wait (wall s, at most a tenth of period_s unless the clock stands still: lockstep) for the AGVs' states of the cycle instant
     plan_ahead_s: 1.0            # on a running clock, plan for this much after the cycle instant, s; 0 = the instant
+    delivery_margin_s: 0.3       # on a running clock, a plan must be out this long before its instant (+ late_tolerance_s): the time commands take to reach and be taken by every AGV, s
     executor_batch_s: -1.0       # executor pause before each wait, s (one pass takes every state that came); < 0 = 20 us per AGV, at most 50 ms
     state_queue_depth: 0         # states kept per AGV until taken; 0 = 5, or 1 above 200 AGVs
     # agv_ids: [agv01, agv02]    # default (unset): the plant file's fleet section
