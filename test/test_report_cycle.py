@@ -320,3 +320,20 @@ def test_a_hold_of_an_agv_standing_past_its_cells_centre_is_where_it_reports(pap
     assert {(w.x, w.y) for w in by[standing].waypoints} == {reported[standing]}
     centre = tuple(float(v) for v in paper_cells.xy[by[moving].waypoints[0].cell])
     assert {(w.x, w.y) for w in by[moving].waypoints} == {centre}
+
+
+def test_the_instant_is_never_nearer_than_recent_cycles_took_plus_the_delivery_margin(
+        paper_plant, paper_cells):
+    """The instant is rounded onto the time-step grid, up to a quarter step less ahead than
+    plan_ahead_s, but never nearer than the slowest recent cycle plus delivery_margin_s: a
+    plan that took as long would be dropped as late."""
+    cfg, fm, rc, agvs = _setup(paper_plant, paper_cells)
+    dt = cfg.planning.dt_s
+    for took in (0.1, 0.71 * dt, 1.3 * dt, 2.05 * dt):
+        rc._took.clear()
+        rc._took.append(took)
+        rc._last_instant = -math.inf
+        t = rc.instant(10.0, 10.01, cfg)
+        need = min(took + cfg.delivery_margin_s, cfg.planning.period_s)
+        assert t >= 10.0 + need - 1e-9 and t >= 10.0 + cfg.plan_ahead_s - 0.25 * dt - 1e-9
+        assert t - 10.0 < max(need, cfg.plan_ahead_s) + dt + 1e-9

@@ -105,6 +105,9 @@ class ReportCycle:
         if self._origin is None or want - self._origin > 10 * cfg.planning.horizon_s + 1e3:
             self._origin = want
         k = math.ceil((want - self._origin) / dt - 0.25)  # up to a quarter step less ahead
+        if self._took:  # never less than recent cycles took plus the delivery margin
+            need = min(max(self._took) + cfg.delivery_margin_s, cfg.planning.period_s)
+            k = max(k, math.ceil((due_s + need - self._origin) / dt - EPS_T))
         t = self._origin + k * dt
         while t <= self._last_instant + EPS_T:
             t += dt
