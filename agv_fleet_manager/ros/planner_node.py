@@ -58,7 +58,7 @@ from .config import (
     resolve_plant_file,
     solver_refusal,
 )
-from .executor import BatchingExecutor, Gate, auto_batch_s
+from .executor import BatchingExecutor, Gate, auto_batch_s, timer_lateness_s
 
 
 class ProblemLog:
@@ -240,9 +240,21 @@ class PlannerNode(Node):
             self.get_logger().warning("planning cycle overrun: the previous cycle is still "
                                       "running; this one is skipped")
             return
-        self._due = self._now_s()
+        self._due = self._now_s() - self._timer_lateness_s()
         self._busy.set()
         self._wake.set()
+
+    def _timer_lateness_s(self) -> float:
+        """On wall time, how long after its due instant the cycle timer's callback runs
+        (:func:`.executor.timer_lateness_s`); 0 on sim time (a lockstep clock jumps to the
+        instant)."""
+        if self._gate is None:
+            return 0.0
+        try:
+            return timer_lateness_s(self._timer.timer_period_ns,
+                                    self._timer.time_until_next_call())
+        except Exception:  # noqa: BLE001 (a timer being replaced: no lateness known)
+            return 0.0
 
     def _validate_params(self, params) -> SetParametersResult:
         """Refuse a change that would not give a valid config (or an unusable solver)."""
