@@ -180,6 +180,9 @@ def show(r: dict) -> None:
         print(f"  latency {k:>11}: " + (f"n {v['n']}, p50 {v['p50']}, p90 {v['p90']}, "
                                         f"p99 {v['p99']}, max {v['max']} ms" if v["n"]
                                         else "no samples"))
+    tl = r.get("timer_late_ms") or {}
+    print(f"  cycle timer callback late (counted in due): p50 {tl.get('p50')}, p99 "
+          f"{tl.get('p99')}, max {tl.get('max')} ms")
     sd, so = r["status_delay_ms"], r["solve_ms"]
     print(f"  cycle instant -> status: p50 {sd.get('p50')} ms, p99 {sd.get('p99')} ms; solve "
           f"p50 {so.get('p50')} ms, p99 {so.get('p99')} ms")

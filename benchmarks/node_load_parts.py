@@ -109,6 +109,7 @@ class Run:
         self.procs, self.fleet, self.n = emulators, fleet, n
         self.readers = [processes.JsonLines(p.popen.stdout) for p in emulators]
         self.statuses: list[dict] = []
+        self.timer_late: list[float] = []  # s, per cycle (the planner's diagnostics)
         self._id = 0
 
     def _pump(self, k: int, timeout_s: float, want=None):
@@ -127,6 +128,9 @@ class Run:
                 raise RuntimeError(f"emulator {k} exited; logs in {self.fleet.log_dir}")
             if k == 0 and ev.get("event") == "status":
                 self.statuses.append(ev)
+            if k == 0 and ev.get("event") == "diagnostics" and "cycle_timer_late_s" in (
+                    ev.get("values") or {}):
+                self.timer_late.append(float(ev["values"]["cycle_timer_late_s"]))
             if want is not None and ev.get("id") == want:
                 return ev
         if want is not None:
@@ -157,7 +161,7 @@ class Run:
             self.ask(k, cmd="report", reset=True)
         cpu0, udp0, w0 = processes.process_cpu_s(self.fleet), processes.udp_receive_errors(), \
             time.time()
-        n0 = len(self.statuses)
+        n0, m0 = len(self.statuses), len(self.timer_late)
         end = time.monotonic() + duration_s
         while time.monotonic() < end:
             self._pump(0, min(10.0, end - time.monotonic()))
@@ -169,6 +173,7 @@ class Run:
         cpu = cpu1.get("planner", 0.0) - cpu0.get("planner", 0.0)
         emu = sum(v - cpu0.get(k, 0.0) for k, v in cpu1.items() if k.startswith("agv_emu"))
         out.update(window_s=round(w1 - w0, 1), window_wall_s=[w0, w1],
+                   timer_late_ms=percentiles_ms(self.timer_late[m0:]),
                    planner_cpu_s=round(cpu, 1),
                    planner_cpu_pct=round(100 * cpu / max(1e-9, w1 - w0)),
                    planner_rss_mb=rss, planner_hwm_mb=hwm, emulator_cpu_s=round(emu, 1),

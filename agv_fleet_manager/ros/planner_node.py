@@ -146,6 +146,7 @@ class PlannerNode(Node):
         self._gate = None if self.get_parameter("use_sim_time").value else Gate()
         self._overruns = 0
         self._due: float | None = None
+        self._late = 0.0  # how late the cycle timer's last callback ran (wall time, s)
         self._wake = threading.Event()
         self._busy = threading.Event()
         self._stop = threading.Event()
@@ -240,7 +241,8 @@ class PlannerNode(Node):
             self.get_logger().warning("planning cycle overrun: the previous cycle is still "
                                       "running; this one is skipped")
             return
-        self._due = self._now_s() - self._timer_lateness_s()
+        self._late = self._timer_lateness_s()
+        self._due = self._now_s() - self._late
         self._busy.set()
         self._wake.set()
 
@@ -426,8 +428,9 @@ class PlannerNode(Node):
               "stale_agvs": ",".join(stale), "input_problems": len(problems),
               "input_problems_total": self.problems.total, "overruns": self._overruns,
               "working_rate": f"{working_rate:.3f}", "message": message}
-        if due_s is not None:  # when the cycle's timer fired and its states were taken
+        if due_s is not None:  # when the cycle's timer was due (its states were taken then)
             kv["cycle_due_s"] = f"{due_s:.6f}"
+            kv["cycle_timer_late_s"] = f"{self._late:.4f}"  # its callback ran this much later
         d.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
         arr = DiagnosticArray()
         arr.header.stamp = convert.s_to_time(stamp_s)
