@@ -51,7 +51,6 @@ class Coordinator(ManeuverRule):
         self._fixed: frozenset[int] = frozenset()
         self._still_sig = b""  # the cells of the AGVs that stand still (_plan_penalised)
         self._pen_chosen: set[int] | None = None  # None: every waiting AGV may compute
-        self._pen_spare = 0
         self._step = 0  # steps since the first snapshot (the rules do not depend on the
         self._t0: float | None = None  # plant clock's origin: a manager started late is the same)
         ManeuverRule.__init__(self)
@@ -137,7 +136,7 @@ class Coordinator(ManeuverRule):
         those whose tree's inputs changed, an AGV without a tree for its goal first, then the
         oldest tree; the rest keep theirs."""
         self._still_sig = np.packbits(still).tobytes()  # one object, shared by the keys
-        self._pen_chosen, self._pen_spare = None, 0
+        self._pen_chosen = None
         limit = self.policy.penalised_per_cycle
         if not limit:
             return
@@ -155,8 +154,6 @@ class Coordinator(ManeuverRule):
         if len(want) > limit:
             want.sort()
             self._pen_chosen = {i for _, _, i in want[:limit]}
-        else:
-            self._pen_spare = limit - len(want)
 
     def _pen_key(self, a: Vehicle, goal: int) -> tuple:
         return goal, a.cell, self._still_sig
@@ -173,15 +170,11 @@ class Coordinator(ManeuverRule):
             if mine and a.pen_key == key:
                 a.pen_left = pol.memory_steps
                 return a.pen[1]
-            chosen = self._pen_chosen
-            if chosen is not None and i not in chosen:
-                if self._pen_spare > 0:
-                    self._pen_spare -= 1
-                elif mine:  # over the cycle's limit: keeps the one it has
-                    a.pen_left = pol.memory_steps
-                    return a.pen[1]
-                else:
+            if self._pen_chosen is not None and i not in self._pen_chosen:
+                if not mine:  # over the cycle's limit, none yet: next cycle
                     return None
+                a.pen_left = pol.memory_steps  # over the limit: keeps the one it has
+                return a.pen[1]
             blocked = still.copy()
             blocked[a.cell] = False
             pen = self.dp.penalised_tree(goal, blocked, pol.penalty_cells)
