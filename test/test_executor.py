@@ -46,13 +46,3 @@ def test_state_queue_depth_is_one_for_a_large_fleet_unless_configured():
     assert qos.state_queue_depth(1000, 3) == 3
     assert qos.state_latest_reader_qos(1).depth == 1
 
-
-def test_the_cycle_is_due_when_its_timer_was_due_not_when_its_callback_ran():
-    """On wall time the planner dates a cycle from the instant its timer was due (the timer
-    is rescheduled a period after it): a callback that runs late counts in the latency."""
-    p = 3_000_000_000
-    assert ex.timer_lateness_s(p, 2_750_000_000) == pytest.approx(0.25)  # 0.25 s late
-    assert ex.timer_lateness_s(p, p) == 0.0  # on time
-    assert ex.timer_lateness_s(p, 4_000_000_000) == 0.0  # never negative
-    assert ex.timer_lateness_s(p, -1_000_000_000) == pytest.approx(3.0)  # at most a period
-    assert ex.timer_lateness_s(p, None) == 0.0 and ex.timer_lateness_s(0, 5) == 0.0

@@ -89,13 +89,3 @@ class BatchingExecutor(SingleThreadedExecutor):
             time.sleep(self.batch_s)
         yield from super()._wait_for_ready_callbacks(*args, **kwargs)
 
-
-def timer_lateness_s(period_ns: int, until_next_ns: int | None) -> float:
-    """How long after its due instant a timer's callback runs, from inside the callback: the
-    timer was rescheduled one period after its due instant, ``until_next_ns`` from now
-    (``Timer.time_until_next_call``; None: cancelled, 0). The planner dates a cycle from
-    then: a callback that runs late (a busy executor, a batch pause) counts in the
-    latency."""
-    if until_next_ns is None or not period_ns > 0:
-        return 0.0
-    return min(max(0.0, (period_ns - until_next_ns) * 1e-9), period_ns * 1e-9)

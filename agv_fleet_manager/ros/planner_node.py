@@ -3,7 +3,9 @@
 Wiring only: the brain is :class:`agv_fleet_manager.control.fleet.FleetManager` (route
 progress, coordination, the cycle with its deadline and fallbacks), the same object the
 simulator and bag replay drive. Threads: the executor (``rclpy.spin``, main
-thread) runs subscriptions, the timer and parameter callbacks, all short. The timer only
+thread) runs subscriptions, the timer (sim time) and parameter callbacks, all short. On wall
+time a clock thread of its own, not the executor's timer, marks each cycle's instant (an
+rclpy timer waits behind a thousand state callbacks). The timer or the clock only
 hands the cycle's instant to the *cycle thread*, which runs
 :class:`~agv_fleet_manager.control.report_cycle.ReportCycle` (a short bounded wait for the
 AGVs' states of that instant; the plan's instant, ahead of it when the clock runs on; the
@@ -58,7 +60,7 @@ from .config import (
     resolve_plant_file,
     solver_refusal,
 )
-from .executor import BatchingExecutor, Gate, auto_batch_s, timer_lateness_s
+from .executor import BatchingExecutor, Gate, auto_batch_s
 
 
 class ProblemLog:
@@ -153,7 +155,11 @@ class PlannerNode(Node):
         self._thread = threading.Thread(target=self._cycle_loop, name="planner-cycle",
                                         daemon=True)
         self._thread.start()
-        self._timer = self.create_timer(cfg.planning.period_s, self._on_timer)
+        if self._gate is None:  # sim time: the ROS clock's timer (lockstep: /clock)
+            self._timer = self.create_timer(cfg.planning.period_s, self._on_timer)
+        else:  # wall time: a clock of its own, not behind the executor's callbacks
+            threading.Thread(target=self._clock_loop, args=(cfg.planning.period_s,),
+                             name="planner-clock", daemon=True).start()
         self._publish_status(self._now_s(), 0, "", 0.0, 0.0, True, "", 0.0, 0, [],
                              f"started: {len(cfg.agv_ids)} AGVs, solver {cfg.solver}, period "
                              f"{cfg.planning.period_s} s; waiting for the first cycle")
@@ -235,28 +241,38 @@ class PlannerNode(Node):
                 self._task_status_pub.publish(self._status_of(ev))
 
     def _on_timer(self) -> None:
-        """Hand the cycle instant to the cycle thread (never plans here)."""
+        """Sim time: the cycle is due now (a lockstep clock jumps to the instant)."""
+        self._on_due(self._now_s(), 0.0)
+
+    def _on_due(self, due_s: float, late_s: float) -> None:
+        """Hand the cycle instant to the cycle thread (never plans here); ``late_s``: how
+        long after ``due_s`` this runs."""
         if self._busy.is_set():
             self._overruns += 1
             self.get_logger().warning("planning cycle overrun: the previous cycle is still "
                                       "running; this one is skipped")
             return
-        self._late = self._timer_lateness_s()
-        self._due = self._now_s() - self._late
+        self._late, self._due = late_s, due_s
         self._busy.set()
         self._wake.set()
 
-    def _timer_lateness_s(self) -> float:
-        """On wall time, how long after its due instant the cycle timer's callback runs
-        (:func:`.executor.timer_lateness_s`); 0 on sim time (a lockstep clock jumps to the
-        instant)."""
-        if self._gate is None:
-            return 0.0
-        try:
-            return timer_lateness_s(self._timer.timer_period_ns,
-                                    self._timer.time_until_next_call())
-        except Exception:  # noqa: BLE001 (a timer being replaced: no lateness known)
-            return 0.0
+    def _clock_loop(self, period_s: float) -> None:
+        """Wall time: the cycle's clock, a thread of its own. An rclpy timer fires only when
+        the executor gets to it: with a thousand state subscriptions its callback ran 0.7 s
+        (p50) after the instant it was due (``benchmarks/node_load.py``), and the cycle
+        planned that much later. This one wakes at each instant ``k * period_s`` from its
+        start; an instant missed while a cycle runs is an overrun, as with the timer."""
+        nxt = self._now_s() + period_s
+        while not self._stop.is_set():
+            wait = nxt - self._now_s()
+            if wait > 0:
+                self._stop.wait(min(wait, 0.5))  # bounded, so shutdown is noticed
+                continue
+            now = self._now_s()
+            self._on_due(nxt, now - nxt)
+            nxt += period_s
+            while nxt <= now:  # instants long past (a clock jump, a stall): not replayed
+                nxt += period_s
 
     def _validate_params(self, params) -> SetParametersResult:
         """Refuse a change that would not give a valid config (or an unusable solver)."""
@@ -430,7 +446,7 @@ class PlannerNode(Node):
               "working_rate": f"{working_rate:.3f}", "message": message}
         if due_s is not None:  # when the cycle's timer was due (its states were taken then)
             kv["cycle_due_s"] = f"{due_s:.6f}"
-            kv["cycle_timer_late_s"] = f"{self._late:.4f}"  # its callback ran this much later
+            kv["cycle_timer_late_s"] = f"{self._late:.4f}"  # the cycle woke this much later
         d.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
         arr = DiagnosticArray()
         arr.header.stamp = convert.s_to_time(stamp_s)
