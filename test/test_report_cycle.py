@@ -329,11 +329,11 @@ def test_the_instant_is_never_nearer_than_recent_cycles_took_plus_the_delivery_m
     plan that took as long would be dropped as late."""
     cfg, fm, rc, agvs = _setup(paper_plant, paper_cells)
     dt = cfg.planning.dt_s
-    for took in (0.1, 0.71 * dt, 1.3 * dt, 2.05 * dt):
+    for took in (0.1, 0.71 * dt, 1.3 * dt, 2.05 * dt, cfg.planning.period_s + 0.2 * dt):
         rc._took.clear()
         rc._took.append(took)
         rc._last_instant = -math.inf
         t = rc.instant(10.0, 10.01, cfg)
-        need = min(took + cfg.delivery_margin_s, cfg.planning.period_s)
+        need = min(took + cfg.delivery_margin_s, rc.max_lead_s(cfg))
         assert t >= 10.0 + need - 1e-9 and t >= 10.0 + cfg.plan_ahead_s - 0.25 * dt - 1e-9
         assert t - 10.0 < max(need, cfg.plan_ahead_s) + dt + 1e-9

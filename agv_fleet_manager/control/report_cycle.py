@@ -11,7 +11,8 @@ At the cycle's instant ``due`` (the timer's):
 2. Choose the plan's instant. When the clock has stood still while waiting (a lockstep
    simulated clock: nothing moves while the planner plans) it is ``due`` itself. Otherwise
    the AGVs drive on while the planner plans, so the plan is for ``plan_ahead_s`` later (more
-   when recent cycles took longer to get their commands out: :meth:`ReportCycle.lead_s`),
+   when recent cycles took longer to get their commands out, up to ``command_validity_s`` −
+   a step: :meth:`ReportCycle.lead_s`),
    rounded up onto the grid of time steps the commands run on: each AGV is planned from where
    its command puts it then (the tracker's prediction, with the uncertainty its state's age
    gives: :mod:`.regions`), and the solver's deadline is cut so that the plan is out
@@ -91,9 +92,18 @@ class ReportCycle:
     def lead_s(self, cfg: PlannerNodeConfig) -> float:
         """How far ahead of the cycle instant to plan: ``plan_ahead_s``, or more when recent
         cycles took longer to hand their commands out (plus ``delivery_margin_s`` for them
-        to reach the AGVs), at most a period."""
+        to reach the AGVs), at most :meth:`max_lead_s`."""
         need = max(self._took, default=0.0) + cfg.delivery_margin_s
-        return min(max(cfg.plan_ahead_s, need), cfg.planning.period_s)
+        return min(max(cfg.plan_ahead_s, need), self.max_lead_s(cfg))
+
+    @staticmethod
+    def max_lead_s(cfg: PlannerNodeConfig) -> float:
+        """The farthest ahead a cycle plans: its commands last ``command_validity_s``, and
+        the next plan starts where one of them puts its AGV, a step before it ends (a
+        period at least). Capped at a period, a cycle that took longer than a period less
+        the delivery margin (a thousand AGVs standing still, every one waiting) made every
+        plan late, and the fleet never drove again."""
+        return max(cfg.planning.period_s, cfg.command_validity_s - cfg.planning.dt_s)
 
     def instant(self, due_s: float, now_s: float, cfg: PlannerNodeConfig) -> float:
         """The plan's instant for a cycle due at ``due_s`` when the clock reads ``now_s``."""
@@ -106,7 +116,7 @@ class ReportCycle:
             self._origin = want
         k = math.ceil((want - self._origin) / dt - 0.25)  # up to a quarter step less ahead
         if self._took:  # never less than recent cycles took plus the delivery margin
-            need = min(max(self._took) + cfg.delivery_margin_s, cfg.planning.period_s)
+            need = min(max(self._took) + cfg.delivery_margin_s, self.max_lead_s(cfg))
             k = max(k, math.ceil((due_s + need - self._origin) / dt - EPS_T))
         t = self._origin + k * dt
         while t <= self._last_instant + EPS_T:
