@@ -148,7 +148,7 @@ class PlannerNode(Node):
         self._gate = None if self.get_parameter("use_sim_time").value else Gate()
         self._overruns = 0
         self._due: float | None = None
-        self._late = 0.0  # how late the cycle timer's last callback ran (wall time, s)
+        self._late = 0.0  # how late the last cycle woke after its instant (s; 0 on sim time)
         self._wake = threading.Event()
         self._busy = threading.Event()
         self._stop = threading.Event()
