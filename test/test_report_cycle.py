@@ -337,3 +337,61 @@ def test_the_instant_is_never_nearer_than_recent_cycles_took_plus_the_delivery_m
         need = min(took + cfg.delivery_margin_s, rc.max_lead_s(cfg))
         assert t >= 10.0 + need - 1e-9 and t >= 10.0 + cfg.plan_ahead_s - 0.25 * dt - 1e-9
         assert t - 10.0 < max(need, cfg.plan_ahead_s) + dt + 1e-9
+
+
+def _keep_clear_by_hand(snap, regions, cells, safety_m):
+    """The rule of :func:`keep_clear`, cell by cell with plain distances: each path is cut
+    before its first cell (after the first) within ``safety_m`` of a cell of another's
+    region and no farther from it than the cell before."""
+    def d(c, me):
+        xs = [math.hypot(*(cells.xy[c] - cells.xy[r])) for a, reg in regions.items()
+              if a != me for r in reg]
+        xs = [x for x in xs if x <= safety_m - 1e-6]
+        return min(xs) if xs else math.inf
+
+    def cut(path, me):
+        ds = [d(c, me) for c in path]
+        for k in range(1, len(path)):
+            if ds[k] < math.inf and ds[k] <= ds[k - 1] + 1e-9:
+                return tuple(path[:k])
+        return tuple(path)
+
+    return {a.agv_id: (cut(a.path_ahead, a.agv_id), tuple(cut(p, a.agv_id) for p in a.detours))
+            if a.active and len(a.path_ahead) >= 2 else (a.path_ahead, a.detours)
+            for a in snap.agvs}
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_keep_clear_agrees_with_the_rule_worked_by_hand(paper_cells, config, seed):
+    """Random fleets of paths, detours and regions (several owners, overlapping, an owner's
+    own region, inactive entries): every cut is the hand-worked rule's."""
+    rng = random.Random(seed)
+    succ = {c: [int(v) for v in paper_cells.neighbours(c)] for c in range(paper_cells.num_cells)}
+
+    def walk(n, start=None):
+        p = [rng.randrange(paper_cells.num_cells) if start is None else start]
+        while len(p) < n and succ[p[-1]]:
+            p.append(rng.choice(succ[p[-1]]))
+        return tuple(p)
+
+    agvs = []
+    for k in range(30):
+        path = walk(rng.randint(1, 14))
+        dets = tuple(walk(rng.randint(1, 10), path[0]) for _ in range(rng.randint(0, 3)))
+        gains = tuple(tuple(float(x) for x in range(len(p))) for p in (path, *dets))
+        agvs.append(AgvSnapshot(f"v{k}", path, active=rng.random() > 0.15, detours=dets,
+                                path_gains=gains))
+    snap = FleetSnapshot(tuple(agvs))
+    regions = {f"v{k}": frozenset(rng.randrange(paper_cells.num_cells)
+                                  for _ in range(rng.randint(0, 6))) for k in range(0, 30, 2)}
+    regions["v1"] = frozenset(walk(6))  # a lane of cells: paths along it keep their distance
+    regions["gone"] = frozenset(walk(4))  # an owner not in the snapshot
+    out, cut = keep_clear(snap, regions, paper_cells, config.safety_distance_m)
+    want = _keep_clear_by_hand(snap, regions, paper_cells, config.safety_distance_m)
+    got = {a.agv_id: (tuple(a.path_ahead), tuple(tuple(p) for p in a.detours)) for a in out.agvs}
+    assert got == want
+    assert set(cut) == {a.agv_id for a in snap.agvs if want[a.agv_id] != (
+        tuple(a.path_ahead), tuple(a.detours))}
+    for a, b in zip(snap.agvs, out.agvs):
+        assert all(len(g) == len(p) for g, p in zip(b.path_gains, (b.path_ahead, *b.detours)))
+        assert all(g == h[:len(g)] for g, h in zip(b.path_gains, a.path_gains))

@@ -91,59 +91,54 @@ def keep_clear(snapshot: FleetSnapshot, regions: dict[str, frozenset[int]], cell
         who.append(np.full(len(cs), k))
     tree = cKDTree(np.concatenate(pts))
     owner_of = np.concatenate(who)
-    reach = safety_m - 1e-6
-    xy = cells.xy
-    out, cut_ids = [], []
-    # The owners within reach of each cell near a region: a path none of whose cells has
-    # an owner but its own AGV within reach is not cut (most paths, far from any region),
-    # without a query per path.
-    near_owners: dict[int, set[int]] = {}
-    cells_near = cells.kdtree().query_ball_point(tree.data, reach + 1e-6)
-    for j, cs in enumerate(cells_near):
-        k = int(owner_of[j])
-        for c in cs:
-            near_owners.setdefault(c, set()).add(k)
-
-    def clear(path, me) -> bool:
-        for c in path:
-            o = near_owners.get(c)
-            if o is not None and (len(o) > 1 or me not in o):
-                return False
-        return True
-
-    def dist(path, me):
-        """Distance of each cell of ``path`` to the nearest region cell not ``me``'s (inf
-        beyond ``reach``)."""
-        p = xy[list(path)]
-        d = np.full(len(path), math.inf)
-        for i, near in enumerate(tree.query_ball_point(p, reach)):
-            near = [j for j in near if owner_of[j] != me]
-            if near:
-                d[i] = float(np.hypot(*(tree.data[near] - p[i]).T).min())
-        return d
-
-    def cut(path, me):
-        if len(path) < 2 or clear(path, me):
-            return path
-        d = dist(path, me)
-        for k in range(1, len(path)):
-            if d[k] < math.inf and d[k] <= d[k - 1] + 1e-9:
-                return path[:k]
-        return path
-
     index = {a: k for k, a in enumerate(owners)}
+    # Every path and detour of every active AGV, end to end in one array: the distance of
+    # each of their cells to the nearest region cell of another owner within reach, for
+    # all of them at once (one pair query, not one ball query per path).
+    segs: list[tuple[int, int]] = []  # (start, end) in the flat array, per path
+    flat: list[int] = []
+    mine: list[int] = []
+    for a in snapshot.agvs:
+        if not a.active or len(a.path_ahead) < 2:
+            continue
+        me = index.get(a.agv_id, -1)
+        for path in (a.path_ahead, *a.detours):
+            segs.append((len(flat), len(flat) + len(path)))
+            flat.extend(path)
+            mine.extend([me] * len(path))
+    d = np.full(len(flat), math.inf)
+    if flat:
+        p = cells.xy[np.asarray(flat, dtype=np.int64)]
+        pairs = cKDTree(p).sparse_distance_matrix(tree, safety_m - 1e-6,
+                                                  output_type="ndarray")
+        i, j = pairs["i"], pairs["j"]
+        other = owner_of[j] != np.asarray(mine, dtype=np.int64)[i]
+        i, j = i[other], j[other]
+        np.minimum.at(d, i, np.hypot(*(tree.data[j] - p[i]).T))
+    # A path is cut before its first cell (after the first) within reach of another's
+    # region and no farther from it than the cell before.
+    stop = np.zeros(len(flat), dtype=bool)
+    stop[1:] = np.isfinite(d[1:]) & (d[1:] <= d[:-1] + 1e-9)
+    stops = np.flatnonzero(stop)
+
+    def cut_len(s: int, e: int) -> int:
+        k = int(np.searchsorted(stops, s + 1))
+        return int(stops[k]) - s if k < len(stops) and stops[k] < e else e - s
+
+    out, cut_ids = [], []
+    segs_left = iter(segs)
     for a in snapshot.agvs:
         if not a.active or len(a.path_ahead) < 2:
             out.append(a)
             continue
-        me = index.get(a.agv_id, -1)
-        path = cut(a.path_ahead, me)
-        detours = tuple(cut(d, me) for d in a.detours)
+        lens = [cut_len(*next(segs_left)) for _ in range(1 + len(a.detours))]
+        path = a.path_ahead[: lens[0]]
+        detours = tuple(dt if len(dt) < 2 else dt[:n] for dt, n in zip(a.detours, lens[1:]))
         if path == a.path_ahead and detours == a.detours:
             out.append(a)
             continue
         cut_ids.append(a.agv_id)
-        lens = (len(path),) + tuple(len(d) for d in detours)
+        lens = (len(path),) + tuple(len(dt) for dt in detours)
         gains = tuple(g[:n] for g, n in zip(a.path_gains, lens))
         out.append(replace(a, path_ahead=path, detours=detours, path_gains=gains))
     return FleetSnapshot(tuple(out), time_s=snapshot.time_s, cycle=snapshot.cycle), \
