@@ -206,10 +206,7 @@ class DetourSearch:
         dist, nxt = self.tree(goal)
         if not np.isfinite(dist[c]):
             raise ValueError(f"cell {goal} cannot be reached from cell {c}")
-        out = [int(c)]
-        while out[-1] != goal and (limit is None or len(out) < limit):
-            out.append(int(nxt[out[-1]]))
-        return tuple(out)
+        return _walk(nxt, int(c), int(goal), limit)
 
     def gains(self, path, goal: CellId, dist: np.ndarray | None = None) -> tuple[float, ...]:
         """Remaining distance saved after k cells of ``path``, k = 0..len−1 (distance to
@@ -238,10 +235,7 @@ class DetourSearch:
         dist, nxt = tree
         if not np.isfinite(dist[c]):
             return None
-        out = [int(c)]
-        while out[-1] != goal:
-            out.append(int(nxt[out[-1]]))
-        return tuple(out)
+        return _walk(nxt, int(c), int(goal), None)
 
     def escapes(self, c: CellId, goal: CellId, depth: int, limit: int
                 ) -> list[tuple[CellId, ...]]:
@@ -305,6 +299,23 @@ class DetourSearch:
         """Move-aside paths for an AGV parked at ``c``: to a neighbour and back."""
         return [(int(c), int(n), int(c)) for n in self.successors(c)
                 if (int(n), int(c)) in self.cells.directed_moves]
+
+
+def _walk(nxt: np.ndarray, c: int, goal: int, limit: int | None) -> tuple[int, ...]:
+    """The cells from ``c`` along the tree's next cells ``nxt`` to ``goal`` (at most
+    ``limit``). A memoryview hands out plain ints: a third of the time of ``int(nxt[x])``
+    (every AGV's detours walk their trees every cycle)."""
+    step = memoryview(nxt)
+    out = [c]
+    if limit is None:
+        while c != goal:
+            c = step[c]
+            out.append(c)
+    else:
+        while c != goal and len(out) < limit:
+            c = step[c]
+            out.append(c)
+    return tuple(out)
 
 
 def waits_for(cells_now: np.ndarray, paths: list, waiting: np.ndarray,

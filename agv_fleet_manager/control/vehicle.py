@@ -120,6 +120,8 @@ class Vehicle:
         """The next ``n`` cells of its route from where it is (fewer where the route ends)."""
         if self.path is None:
             return () if self.cell is None else (self.cell,)
+        if self.loop_start is None:  # the cells of cell_at up to the route's end
+            return tuple(self.path[self.index : self.index + max(n, 0)])
         out = []
         for k in range(n):
             c = self.cell_at(self.index + k)
