@@ -167,3 +167,27 @@ def test_find_plant_paths_and_shipped_names(tmp_path, monkeypatch):
         assert load_plant(f).name == "paper_plant"
     with pytest.raises(PlantFileError, match="warp: file: .*not a shipped plant name"):
         find_plant("warp")
+
+
+def test_nearest_cell_with_a_hint_is_the_trees_answer(paper_cells):
+    """The hint (a cell the point is likely near) only saves the tree query: the same cell
+    and distance for points near the hint, far from it, on a cell, half-way between two
+    (a tie, which the tree decides) and off the plant."""
+    import numpy as np
+
+    rng = np.random.default_rng(3)
+    xy = paper_cells.xy
+    n = 3000
+    base = rng.integers(0, len(xy), n)
+    pts = xy[base] + rng.normal(0.0, 0.4, (n, 2))
+    pts[::5] = xy[base[::5]]  # on a cell
+    nb = [int(paper_cells.neighbours(int(c))[0]) for c in base[1::5]]
+    pts[1::5] = 0.5 * (xy[base[1::5]] + xy[nb])  # half-way to a neighbour
+    pts[2::5] += 30.0  # off the plant
+    hints = np.where(rng.random(n) < 0.7, base, rng.integers(0, len(xy), n))
+    hits = 0
+    for (x, y), h in zip(pts, hints):
+        want = paper_cells.nearest_cell(float(x), float(y))
+        assert paper_cells.nearest_cell(float(x), float(y), int(h)) == want
+        hits += paper_cells._nearest_around(float(x), float(y), int(h)) is not None
+    assert hits > n // 3  # the hint answers most of those near it

@@ -237,7 +237,7 @@ class FleetTracker:
         return r
 
     def _apply_pose(self, tr: Vehicle, r: StateReport) -> InputProblem | None:
-        c, d = self.cells.nearest_cell(r.x, r.y)
+        c, d = self.cells.nearest_cell(r.x, r.y, tr.cell)  # (tr.cell: a hint, no more)
         if d > self.off_plant_tolerance_m:  # reported even when out of order
             return InputProblem(
                 "off_plant", tr.agv_id,

@@ -15,6 +15,9 @@ import numpy as np
 
 from .plant_model import NodeId, Plant, PlantFileError
 
+#: nearest_cell's hint: the cells within this (m) of the hinted cell are measured first
+NEAR_HINT_M = 1.5
+
 CellId = int
 
 
@@ -103,6 +106,7 @@ class CellGraph:
         self._approaches: dict = {}
         self._kdtree = None
         self._xy_list: list | None = None
+        self._around: list[list[int]] | None = None  # nearest_cell's hint: cells near each
         self.cache: dict = {}
 
     # -- geometry helpers ---------------------------------------------------------------------
@@ -222,6 +226,31 @@ class CellGraph:
             self._xy_list = self.xy.tolist()
         return self._xy_list
 
+    def _nearest_around(self, x: float, y: float, near: int) -> tuple[CellId, float] | None:
+        """The nearest cell among those within NEAR_HINT_M of ``near`` if it is the nearest
+        of all, else None. Exact: a cell farther than R from ``near`` is farther than R − h
+        from the point (h: its distance to ``near``), so a best distance at most R − h wins;
+        a tie (two cells as near, to 1e-9 m) is left to the tree, which decides ties its
+        own way."""
+        if self._around is None:
+            self._around = [sorted(map(int, b)) for b in
+                            self.kdtree().query_ball_point(self.xy, NEAR_HINT_M)]
+        xs = self.xy_list()
+        cx, cy = xs[near]
+        h = math.sqrt((x - cx) * (x - cx) + (y - cy) * (y - cy))
+        best = second = math.inf
+        at = -1
+        for c in self._around[near]:
+            px, py = xs[c]
+            d = math.sqrt((px - x) * (px - x) + (py - y) * (py - y))
+            if d < best:
+                best, second, at = d, best, c
+            elif d < second:
+                second = d
+        if at < 0 or best > NEAR_HINT_M - h - 1e-9 or second <= best + 1e-9:
+            return None
+        return at, best
+
     def kdtree(self):
         """A ``scipy.spatial.cKDTree`` of the cells' positions (built once)."""
         if self._kdtree is None:
@@ -230,8 +259,16 @@ class CellGraph:
             self._kdtree = cKDTree(self.xy)
         return self._kdtree
 
-    def nearest_cell(self, x: float, y: float) -> tuple[CellId, float]:
-        """The cell nearest to (x, y) and its distance (m)."""
+    def nearest_cell(self, x: float, y: float, near: CellId | None = None
+                     ) -> tuple[CellId, float]:
+        """The cell nearest to (x, y) and its distance (m). ``near``: a cell it is likely
+        near (where an AGV was last): then the cells within NEAR_HINT_M of it are measured
+        first, and they answer when one of them is provably the nearest of all, without a
+        tree query (the planner places a thousand states a second)."""
+        if near is not None and 0 <= near < self.num_cells:
+            hit = self._nearest_around(float(x), float(y), int(near))
+            if hit is not None:
+                return hit
         d, i = self.kdtree().query([x, y])
         if i >= len(self.xy):  # so far off that the tree's squared distance overflows
             i = int(np.argmin(np.hypot(self.xy[:, 0] - x, self.xy[:, 1] - y)))
