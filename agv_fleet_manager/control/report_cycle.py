@@ -224,7 +224,8 @@ class ReportCycle:
                 pose = tr.pose_xy if tr is not None else None
                 if (c.hold and c.waypoints and pose is not None
                         and abs(tr.pose_speed_mps) < STANDING_MPS
-                        and cells.nearest_cell(pose[0], pose[1])[0] == c.waypoints[0].cell):
+                        and cells.nearest_cell(pose[0], pose[1], c.waypoints[0].cell)[0]
+                        == c.waypoints[0].cell):
                     x, y = float(pose[0]), float(pose[1])
                     c = replace(c, waypoints=tuple(replace(w, x=x, y=y) for w in c.waypoints))
                 out.append(c)

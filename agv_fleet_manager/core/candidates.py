@@ -118,14 +118,17 @@ def _detour_candidates(snapshot: FleetSnapshot, active: np.ndarray, K: int, N: i
                     raise ValueError(f"AGV {a.agv_id!r}: cell {bad[0]} is not on the plant "
                                      f"(cells 0..{N - 1})")
                 gains = a.path_gains[j] if a.path_gains else range(len(path))
+                path = tuple(path)
+                fg = [float(x) for x in gains[: len(path)]]
                 for k in range(1, len(path)):
-                    cells_k = tuple(path[min(t, k)] for t in range(K + 1))
+                    cells_k = path[:k] + (path[k],) * (K + 1 - k)  # path[min(t, k)], t = 0..K
                     if cells_k in seen:
                         continue
                     seen.add(cells_k)
                     # Progress averaged over the steps of the horizon: of two ways to
-                    # the same gain, the one that gets there sooner weighs more.
-                    g = sum(float(gains[min(t, k)]) for t in range(1, K + 1)) / K
+                    # the same gain, the one that gets there sooner weighs more
+                    # (gains[min(t, k)], t = 1..K, summed in that order).
+                    g = sum(fg[1:k] + [fg[k]] * (K + 1 - k)) / K
                     rows.append((j, k, cells_k, g))
         for j, k, cells_k, g in rows:
             pj.append(j)
