@@ -22,7 +22,9 @@ or ``--warmup`` s) the emulators' counters are reset and the run is measured for
   commands per AGV per cycle (is every AGV commanded every cycle?);
 * latency (ms, measured in the emulators): the cycle's due instant (its timer fired and its
   states were taken: ``cycle_due_s`` in the planner's ``/diagnostics``) to that cycle's
-  command (``due``: the planner's reaction, processing and delivery); the state a plan was
+  command (``due``: the planner's reaction, processing and delivery; the planner's share,
+  due to its last command published, from ``commands_out_s`` in its ``/diagnostics``, is
+  printed beside it); the state a plan was
   built from (by its stamp in the status) to that cycle's command (``used_state``), every
   state to the next command (``every_state``), the command's stamp (the last time step
   before it was sent) to its receipt (``instant``), DDS receipt to the
@@ -183,6 +185,9 @@ def show(r: dict) -> None:
     tl = r.get("timer_late_ms") or {}
     print(f"  cycle timer callback late (counted in due): p50 {tl.get('p50')}, p99 "
           f"{tl.get('p99')}, max {tl.get('max')} ms")
+    pub = r.get("due_to_published_ms") or {}
+    print(f"  planner's share of due (cycle due -> its last command published, node clock): "
+          f"p50 {pub.get('p50')}, p99 {pub.get('p99')}, max {pub.get('max')} ms")
     sd, so = r["status_delay_ms"], r["solve_ms"]
     print(f"  cycle instant -> status: p50 {sd.get('p50')} ms, p99 {sd.get('p99')} ms; solve "
           f"p50 {so.get('p50')} ms, p99 {so.get('p99')} ms")

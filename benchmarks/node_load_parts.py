@@ -110,6 +110,7 @@ class Run:
         self.readers = [processes.JsonLines(p.popen.stdout) for p in emulators]
         self.statuses: list[dict] = []
         self.timer_late: list[float] = []  # s, per cycle (the planner's diagnostics)
+        self.out_s: list[float] = []  # s, per published cycle: due -> its commands published
         self._id = 0
 
     def _pump(self, k: int, timeout_s: float, want=None):
@@ -131,6 +132,9 @@ class Run:
             if k == 0 and ev.get("event") == "diagnostics" and "cycle_timer_late_s" in (
                     ev.get("values") or {}):
                 self.timer_late.append(float(ev["values"]["cycle_timer_late_s"]))
+                if "commands_out_s" in ev["values"]:
+                    self.out_s.append(float(ev["values"]["commands_out_s"])
+                                      - float(ev["values"]["cycle_due_s"]))
             if want is not None and ev.get("id") == want:
                 return ev
         if want is not None:
@@ -161,7 +165,7 @@ class Run:
             self.ask(k, cmd="report", reset=True)
         cpu0, udp0, w0 = processes.process_cpu_s(self.fleet), processes.udp_receive_errors(), \
             time.time()
-        n0, m0 = len(self.statuses), len(self.timer_late)
+        n0, m0, o0 = len(self.statuses), len(self.timer_late), len(self.out_s)
         end = time.monotonic() + duration_s
         while time.monotonic() < end:
             self._pump(0, min(10.0, end - time.monotonic()))
@@ -174,6 +178,7 @@ class Run:
         emu = sum(v - cpu0.get(k, 0.0) for k, v in cpu1.items() if k.startswith("agv_emu"))
         out.update(window_s=round(w1 - w0, 1), window_wall_s=[w0, w1],
                    timer_late_ms=percentiles_ms(self.timer_late[m0:]),
+                   due_to_published_ms=percentiles_ms(self.out_s[o0:]),
                    planner_cpu_s=round(cpu, 1),
                    planner_cpu_pct=round(100 * cpu / max(1e-9, w1 - w0)),
                    planner_rss_mb=rss, planner_hwm_mb=hwm, emulator_cpu_s=round(emu, 1),

@@ -398,9 +398,10 @@ class PlannerNode(Node):
             pub = self._cmd_pubs.get(c.agv_id)
             if pub is not None:
                 pub.publish(route_command_cdr(c))  # the bytes of convert.command_msg(c)
-        if self._gate is not None:  # the commands are out: take states again
+        out_s = self._now_s()  # the commands are out
+        if self._gate is not None:  # take states again
             self._gate.open()
-        self.reporter.handed_out(res, self._now_s())
+        self.reporter.handed_out(res, out_s)
         active = sum(1 for a in snap.snapshot.agvs if a.active)
         self._publish_status(
             self._now_s(), cycle, plan.backend or out.requested, out.solve_wall_s,
@@ -408,7 +409,7 @@ class PlannerNode(Node):
             executed_working_rate(plan, snap.snapshot, cfg.planning.execute_steps),
             len(plan.agv_ids), snap.stale, self._message(active, problems, notes),
             requested=out.requested, problems=problems, inputs=snap.inputs,
-            instant_s=instant, due_s=t)
+            instant_s=instant, due_s=t, out_s=out_s)
 
     def _message(self, active: int, problems: list[InputProblem], notes: list[str]) -> str:
         parts = [f"{active} active"]
@@ -420,7 +421,8 @@ class PlannerNode(Node):
 
     def _publish_status(self, stamp_s, cycle, backend, solve_s, objective, feasible, fallback,
                         working_rate, agv_count, stale, message, requested="",
-                        problems=(), inputs=(), instant_s=0.0, due_s=None) -> None:
+                        problems=(), inputs=(), instant_s=0.0, due_s=None,
+                        out_s=None) -> None:
         if cycle > 0:  # the cycle's last step: idle before the status lets a lockstep clock
             # advance, else the next instant's timer found the cycle busy and skipped it
             self._busy.clear()
@@ -447,6 +449,8 @@ class PlannerNode(Node):
         if due_s is not None:  # when the cycle's timer was due (its states were taken then)
             kv["cycle_due_s"] = f"{due_s:.6f}"
             kv["cycle_timer_late_s"] = f"{self._late:.4f}"  # the cycle woke this much later
+        if out_s is not None:  # when its last command was handed to the middleware
+            kv["commands_out_s"] = f"{out_s:.6f}"
         d.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
         arr = DiagnosticArray()
         arr.header.stamp = convert.s_to_time(stamp_s)
