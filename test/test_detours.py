@@ -434,3 +434,18 @@ def test_penalised_re_routes_per_cycle_are_limited_and_unchanged_ones_reused():
     assert len(made) == 2
     assert {k for k, v in enumerate(vs) if v.pen_step == co._step} == {k for _, k in old[:2]}
     assert all(v.pen is not None and v.pen[0] == v.path[-1] for v in vs[1:])  # kept
+
+
+def test_the_goal_trees_kept_are_bounded_and_a_dropped_one_comes_back_the_same(paper_cells):
+    """At most the cache's limit of goal trees is kept (least recently asked for dropped
+    first); a dropped tree is computed again, the same."""
+    dp = DetourSearch(paper_cells)
+    dp._tree_limit = 3
+    first = {g: dp.tree(g) for g in (0, 5, 9)}
+    dp.tree(0)  # 0 is now the most recent: 5 goes first
+    dp.tree(12)
+    assert list(dp._trees) == [9, 0, 12]
+    again = dp.tree(5)
+    assert np.array_equal(again[0], first[5][0]) and np.array_equal(again[1], first[5][1])
+    assert list(dp._trees) == [0, 12, 5]
+    assert DetourSearch(paper_cells)._tree_limit >= 8

@@ -42,6 +42,7 @@ class Coordinator(ManeuverRule):
         self.vehicles = vehicles
         self.arrive = arrive
         self.dp = DetourSearch(cells)
+        self.dp.keep_at_least(2 * len(vehicles) + 16)  # a goal and a home each, and spare
         self.lookahead = max(config.horizon_steps,
                              int(round(config.follower_lookahead_m / config.cell_length_m))) + 1
         self._balls = cells.balls(config.min_separation_cells - 1)

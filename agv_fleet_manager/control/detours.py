@@ -49,11 +49,19 @@ paper's (bit-identical).
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..core.cells import CellGraph, CellId
+
+#: the shortest-path trees to goals kept (MB; a tree is 16 bytes a cell), or more where the
+#: fleet needs more at once (:meth:`DetourSearch.keep_at_least`): beyond it the tree of the
+#: goal not asked for longest is dropped (and computed again if it is). Goals (stations,
+#: refuges, move-aside cells) can be any cell: unbounded, the cache grew by 400 kB per new
+#: goal on a plant of 25 000 cells for as long as the planner ran.
+TREE_CACHE_MB = 256
 
 
 @dataclass(frozen=True)
@@ -175,7 +183,14 @@ class DetourSearch:
         self._rev.sort_indices()
         # row of each entry of the reversed graph: the cell a move enters
         self._rev_rows = np.repeat(np.arange(n), np.diff(self._rev.indptr))
-        self._trees: dict[CellId, tuple[np.ndarray, np.ndarray]] = {}
+        # goal -> tree, the least recently used first; at most TREE_CACHE_MB of them
+        self._trees: OrderedDict[CellId, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        self._tree_limit = max(8, int(TREE_CACHE_MB * 2**20 // (16 * max(1, n))))
+
+    def keep_at_least(self, trees: int) -> None:
+        """Keep at least this many goal trees (the fleet's goals of a cycle: fewer, and
+        every cycle would compute them all again)."""
+        self._tree_limit = max(self._tree_limit, int(trees))
 
     def successors(self, c: CellId) -> np.ndarray:
         """Cells one legal move from ``c``."""
@@ -192,6 +207,10 @@ class DetourSearch:
                                   unweighted=True)
             hit = (dist, pred.astype(np.int64))
             self._trees[goal] = hit
+            while len(self._trees) > self._tree_limit:  # a goal not asked for longest
+                self._trees.popitem(last=False)
+        else:
+            self._trees.move_to_end(goal)
         return hit
 
     def distance(self, c: CellId, goal: CellId) -> float:

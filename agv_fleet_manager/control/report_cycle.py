@@ -271,7 +271,8 @@ class ReportCycle:
                     x, y = self.manager.cells.xy[cell]
                     pre.append(WaypointSpec(g, float(x), float(y), int(cell)))
                 wps = tuple(pre) + c.waypoints
+                # a hold: every cell the same (c.hold: those of the plan are w0's)
+                hold = c.hold and all(p.cell == w0.cell for p in pre)
                 out.append(replace(c, stamp_s=steps[0], waypoints=wps,
-                                   valid_for_s=c.valid_for_s + (t_s - steps[0]),
-                                   hold=all(w.cell == wps[0].cell for w in wps)))
+                                   valid_for_s=c.valid_for_s + (t_s - steps[0]), hold=hold))
         return out
