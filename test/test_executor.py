@@ -46,3 +46,51 @@ def test_state_queue_depth_is_one_for_a_large_fleet_unless_configured():
     assert qos.state_queue_depth(1000, 3) == 3
     assert qos.state_latest_reader_qos(1).depth == 1
 
+
+
+def test_states_that_come_while_the_gate_is_closed_wait_in_order_and_none_is_lost():
+    taken = []
+    g = ex.Gate()
+    intake = ex.DeferringIntake(lambda *item: taken.append(item), g)
+    intake("a", 1)
+    assert taken == [("a", 1)] and len(intake) == 0
+    g.close()  # a cycle plans
+    intake("b", 2)
+    intake("a", 3)
+    assert taken == [("a", 1)] and len(intake) == 2
+    g.open()
+    intake("c", 4)  # the gate is open again: the waiting ones first, in order
+    assert taken == [("a", 1), ("b", 2), ("a", 3), ("c", 4)] and len(intake) == 0
+    g.close()
+    intake("d", 5)
+    g.open()
+    intake.drain()  # the cycle's commands are out
+    assert taken[-1] == ("d", 5) and len(intake) == 0
+    free = ex.DeferringIntake(lambda *item: taken.append(item), None)  # no gate: at once
+    free("e", 6)
+    assert taken[-1] == ("e", 6)
+
+
+def test_many_threads_handing_in_while_the_gate_flaps_lose_nothing():
+    taken = []
+    g = ex.Gate()
+    intake = ex.DeferringIntake(lambda *item: taken.append(item), g)
+    stop = threading.Event()
+
+    def flap():
+        while not stop.is_set():
+            g.close()
+            time.sleep(0.0005)
+            g.open()
+            intake.drain()
+
+    t = threading.Thread(target=flap)
+    t.start()
+    for k in range(5000):
+        intake("s", k)
+    stop.set()
+    t.join()
+    g.open()
+    intake.drain()
+    assert sorted(k for _, k in taken) == list(range(5000))
+    assert [k for _, k in taken] == list(range(5000))  # and in the order they came
