@@ -305,7 +305,10 @@ def _node_load(results: Path) -> list[str]:
          "instant the cycle was due, when its states were taken (`cycle_due_s` in the "
          "planner's `/diagnostics`; results before 2026-12-17: when its timer's callback "
          "ran), to the command's DDS receipt at the AGV: the planner's "
-         "reaction (the issue's state-to-command latency). *used state*: from the stamp of "
+         "reaction (the issue's state-to-command latency). *planner's share*: from that "
+         "instant to the cycle's last command handed to the middleware, on the planner's "
+         "clock (`commands_out_s`); the rest of *due* is delivery. *used state*: from the "
+         "stamp of "
          "the newest state of that AGV the plan was built from to the command's arrival (it "
          "adds the state's age when the cycle took it: up to a report interval). *instant*: "
          "from the command's stamp (its first waypoint: the last time step before it was "
@@ -316,14 +319,16 @@ def _node_load(results: Path) -> list[str]:
          "own AGVs, and the whole fleet every 10 s).",
          "",
          "| AGVs x Hz | solver | cycles (published / late / held) | AGVs commanded per "
-         "published cycle | due p50 / p99 ms | used state p50 / p99 ms | instant p50 / p99 "
+         "published cycle | due p50 / p99 ms | planner's share p50 / p99 ms | used state "
+         "p50 / p99 ms | instant p50 / p99 "
          "ms | DDS delivery p50 / p99 ms | planner CPU | RSS MB (peak) | commands refused | "
          "near misses | closest bodies m | driven m (m/s per AGV) |",
-         "|---|---|---|---|--:|--:|--:|--:|--:|---|--:|--:|--:|--:|"]
+         "|---|---|---|---|--:|--:|--:|--:|--:|--:|---|--:|--:|--:|--:|"]
     for r in json.loads(f.read_text()):
         c, lat = r.get("cycles", {}), r.get("latency_ms", {})
         ins, used = lat.get("instant", {}), lat.get("used_state", {})
         dds, due = lat.get("dds_cb", {}), lat.get("due", {})
+        share = r.get("due_to_published_ms") or {}  # from 2026-12-17
         whole = r.get("whole_fleet") or {}
         closest, near = whole.get("min_centre_m"), whole.get("near", r.get("near_misses"))
         if closest is None:  # results from before the whole-fleet truth grid
@@ -340,6 +345,7 @@ def _node_load(results: Path) -> list[str]:
                  f"| {c.get('seen')} ({c.get('published')} / {c.get('late')} / "
                  f"{c.get('hold')}) | {c.get('commanded_min')}..{c.get('commanded_max')} of "
                  f"{r['agvs']} | {due.get('p50', '-')} / {due.get('p99', '-')} | "
+                 f"{share.get('p50', '-')} / {share.get('p99', '-')} | "
                  f"{used.get('p50')} / {used.get('p99')} | {ins.get('p50')} / "
                  f"{ins.get('p99')} | {dds.get('p50')} / {dds.get('p99')} | "
                  f"{r.get('planner_cpu_pct')} % of a core | "
