@@ -94,28 +94,3 @@ def test_many_threads_handing_in_while_the_gate_flaps_lose_nothing():
     intake.drain()
     assert sorted(k for _, k in taken) == list(range(5000))
     assert [k for _, k in taken] == list(range(5000))  # and in the order they came
-
-
-def test_a_gate_closed_too_long_no_longer_holds_states_back_and_a_failing_one_is_reported():
-    """A cycle that hangs never stops the node taking states (after max_hold_s they are
-    taken as they come); a state whose taking raises is reported, the others taken."""
-    taken, failed = [], []
-
-    def take(name, k):
-        if name == "bad":
-            raise RuntimeError("boom")
-        taken.append(k)
-
-    g = ex.Gate()
-    intake = ex.DeferringIntake(take, g, max_hold_s=0.05,
-                                on_error=lambda item, exc: failed.append((item, str(exc))))
-    g.close()
-    intake("s", 1)
-    intake("bad", 2)
-    assert taken == [] and len(intake) == 2
-    time.sleep(0.06)  # the cycle hangs
-    intake("s", 3)
-    assert taken == [1, 3] and failed == [(("bad", 2), "boom")] and len(intake) == 0
-    g.open()
-    intake("s", 4)
-    assert taken == [1, 3, 4]

@@ -20,7 +20,6 @@ tasks and parameter changes).
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from collections import deque
@@ -32,8 +31,6 @@ from rclpy.executors import SingleThreadedExecutor
 #: pass takes at most half the executor's time.
 AUTO_BATCH_PER_SUB_S = 2e-5
 AUTO_BATCH_MAX_S = 0.05
-#: the longest a closed gate holds the executor (and the intake) back (s)
-MAX_HOLD_S = 1.0
 
 
 def auto_batch_s(n_subscriptions: int, configured_s: float) -> float:
@@ -50,10 +47,8 @@ class Gate:
     def __init__(self):
         self._open = threading.Event()
         self._open.set()
-        self.closed_at = -math.inf  # time.monotonic() of the last close
 
     def close(self) -> None:
-        self.closed_at = time.monotonic()
         self._open.clear()
 
     def open(self) -> None:
@@ -63,55 +58,39 @@ class Gate:
     def is_open(self) -> bool:
         return self._open.is_set()
 
-    def held(self, max_hold_s: float) -> bool:
-        """Closed, and for less than ``max_hold_s``."""
-        return not self._open.is_set() and time.monotonic() - self.closed_at < max_hold_s
-
     def wait_open(self, timeout_s: float) -> bool:
         return self._open.wait(timeout_s)
 
 
 class DeferringIntake:
-    """Calls ``take(*item)`` for each item handed in, except while ``gate`` is closed (for
-    less than ``max_hold_s``, the executor's own bound: a cycle that hangs never stops the
-    node taking states): then the item waits, in order, until the next item handed in
-    with the gate open takes it first, or :meth:`drain` (the planner's next cycle calls it
-    before its snapshot). A closed gate stops the executor's new waits, but the callbacks
-    of the wait under way still ran beside the cycle, each a state placed by the tracker;
-    a waiting state costs an append. ``take`` raising loses only its own item:
-    ``on_error(item, exc)`` is told, and the others are taken."""
+    """Calls ``take(*item)`` for each item handed in, except while ``gate`` is closed: then
+    the item waits, in order, until the next item handed in with the gate open takes it
+    first, or :meth:`drain` (the planner's next cycle calls it before its snapshot). A
+    closed gate stops the executor's new waits, but the callbacks of the wait under way
+    still ran beside the cycle, each a state placed by the tracker; a waiting state costs
+    an append."""
 
-    def __init__(self, take, gate: Gate | None, max_hold_s: float = MAX_HOLD_S,
-                 on_error=None):
-        self.take, self.gate, self.max_hold_s = take, gate, float(max_hold_s)
-        self.on_error = on_error
+    def __init__(self, take, gate: Gate | None):
+        self.take, self.gate = take, gate
         self._waiting: deque = deque()
         self._lock = threading.Lock()
 
     def __call__(self, *item) -> None:
-        if self.gate is not None and self.gate.held(self.max_hold_s):
+        if self.gate is not None and not self.gate.is_open:
             self._waiting.append(item)
-            if not self.gate.held(self.max_hold_s):  # opened (or given up on) meanwhile:
-                self.drain()  # its drain may have come too early
+            if self.gate.is_open:  # opened meanwhile: its drain may have come too early
+                self.drain()
             return
         with self._lock:  # one taker at a time, the waiting ones first: in order
             while self._waiting:
-                self._take(self._waiting.popleft())
-            self._take(item)
+                self.take(*self._waiting.popleft())
+            self.take(*item)
 
     def drain(self) -> None:
         """Take every waiting item, in the order they came."""
         with self._lock:
             while self._waiting:
-                self._take(self._waiting.popleft())
-
-    def _take(self, item: tuple) -> None:
-        try:
-            self.take(*item)
-        except Exception as exc:  # one bad item: the others are still taken
-            if self.on_error is None:
-                raise
-            self.on_error(item, exc)
+                self.take(*self._waiting.popleft())
 
     def __len__(self) -> int:
         return len(self._waiting)
@@ -125,7 +104,7 @@ class BatchingExecutor(SingleThreadedExecutor):
     """
 
     def __init__(self, batch_s: float = 0.0, gate: Gate | None = None,
-                 max_hold_s: float = MAX_HOLD_S, *, context=None):
+                 max_hold_s: float = 1.0, *, context=None):
         if batch_s < 0 or max_hold_s < 0:
             raise ValueError(f"batch_s ({batch_s}) and max_hold_s ({max_hold_s}) must be >= 0")
         super().__init__(context=context)

@@ -146,8 +146,7 @@ class PlannerNode(Node):
         # On wall time the executor holds while a cycle plans and publishes (see
         # .executor); on sim time it must not: the clock's own callback would wait too.
         self._gate = None if self.get_parameter("use_sim_time").value else Gate()
-        self._intake = DeferringIntake(self._take_state, self._gate,
-                                       on_error=self._state_failed)
+        self._intake = DeferringIntake(self._take_state, self._gate)
         self._overruns = 0
         self._due: float | None = None
         self._late = 0.0  # how late the last cycle woke after its instant (s; 0 on sim time)
@@ -188,12 +187,6 @@ class PlannerNode(Node):
         """An AGV's state, as of its arrival (states that come while a cycle plans and
         publishes wait, in order, until its commands are out: :class:`.DeferringIntake`)."""
         self._intake(msg, topic_agv, self._now_s())
-
-    def _state_failed(self, item: tuple, exc: Exception) -> None:
-        """A state whose taking raised (a bug, never bad input: that is reported): the node
-        goes on with the others and says which."""
-        self.problems.add(InputProblem("malformed", item[1], f"could not be taken: "
-                                       f"{type(exc).__name__}: {exc}"))
 
     def _take_state(self, msg: AgvState, topic_agv: str, now: float) -> None:
         """Take an AGV's state; a bad one is reported, never fatal."""
