@@ -64,7 +64,7 @@ def test_states_that_come_while_the_gate_is_closed_wait_in_order_and_none_is_los
     g.close()
     intake("d", 5)
     g.open()
-    intake.drain()  # the next cycle, before its snapshot
+    intake.drain()  # the cycle's commands are out
     assert taken[-1] == ("d", 5) and len(intake) == 0
     free = ex.DeferringIntake(lambda *item: taken.append(item), None)  # no gate: at once
     free("e", 6)
