@@ -64,8 +64,8 @@ class Gate:
 
 class DeferringIntake:
     """Calls ``take(*item)`` for each item handed in, except while ``gate`` is closed: then
-    the item waits, in order, until the next item handed in with the gate open takes it
-    first, or :meth:`drain` (the planner's next cycle calls it before its snapshot). A
+    the item waits, in order, until :meth:`drain` (the planner's cycle calls it when its
+    commands are out) or the next item handed in with the gate open takes it first. A
     closed gate stops the executor's new waits, but the callbacks of the wait under way
     still ran beside the cycle, each a state placed by the tracker; a waiting state costs
     an append."""

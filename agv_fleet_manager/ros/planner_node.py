@@ -363,16 +363,12 @@ class PlannerNode(Node):
         return self.tracker.unknown_ids(ids)
 
     def _run_cycle(self, t: float) -> None:
-        # States that waited while the last cycle ran are taken by the executor's next
-        # callback; any still waiting (a fleet that reports rarely) are taken here, before
-        # this cycle's snapshot. Not after the last cycle's commands: there a thousand of
-        # them delayed its status, and the next cycle found it busy and was skipped.
-        self._intake.drain()
         try:
             self._plan_and_publish(t)
         finally:
             if self._gate is not None:
                 self._gate.open()
+            self._intake.drain()
 
     def _plan_and_publish(self, t: float) -> None:
         cfg = self.cfg
@@ -412,6 +408,7 @@ class PlannerNode(Node):
         out_s = self._now_s()  # the commands are out
         if self._gate is not None:  # take states again
             self._gate.open()
+        self._intake.drain()
         self.reporter.handed_out(res, out_s)
         active = sum(1 for a in snap.snapshot.agvs if a.active)
         self._publish_status(
