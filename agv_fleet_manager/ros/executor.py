@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import threading
 import time
-from collections import deque
 
 from rclpy.executors import SingleThreadedExecutor
 
@@ -60,40 +59,6 @@ class Gate:
 
     def wait_open(self, timeout_s: float) -> bool:
         return self._open.wait(timeout_s)
-
-
-class DeferringIntake:
-    """Calls ``take(*item)`` for each item handed in, except while ``gate`` is closed: then
-    the item waits, in order, until :meth:`drain` (the planner's cycle calls it when its
-    commands are out) or the next item handed in with the gate open takes it first. A
-    closed gate stops the executor's new waits, but the callbacks of the wait under way
-    still ran beside the cycle, each a state placed by the tracker; a waiting state costs
-    an append."""
-
-    def __init__(self, take, gate: Gate | None):
-        self.take, self.gate = take, gate
-        self._waiting: deque = deque()
-        self._lock = threading.Lock()
-
-    def __call__(self, *item) -> None:
-        if self.gate is not None and not self.gate.is_open:
-            self._waiting.append(item)
-            if self.gate.is_open:  # opened meanwhile: its drain may have come too early
-                self.drain()
-            return
-        with self._lock:  # one taker at a time, the waiting ones first: in order
-            while self._waiting:
-                self.take(*self._waiting.popleft())
-            self.take(*item)
-
-    def drain(self) -> None:
-        """Take every waiting item, in the order they came."""
-        with self._lock:
-            while self._waiting:
-                self.take(*self._waiting.popleft())
-
-    def __len__(self) -> int:
-        return len(self._waiting)
 
 
 class BatchingExecutor(SingleThreadedExecutor):

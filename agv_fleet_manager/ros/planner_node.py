@@ -60,7 +60,7 @@ from .config import (
     resolve_plant_file,
     solver_refusal,
 )
-from .executor import BatchingExecutor, DeferringIntake, Gate, auto_batch_s
+from .executor import BatchingExecutor, Gate, auto_batch_s
 
 
 class ProblemLog:
@@ -146,7 +146,6 @@ class PlannerNode(Node):
         # On wall time the executor holds while a cycle plans and publishes (see
         # .executor); on sim time it must not: the clock's own callback would wait too.
         self._gate = None if self.get_parameter("use_sim_time").value else Gate()
-        self._intake = DeferringIntake(self._take_state, self._gate)
         self._overruns = 0
         self._due: float | None = None
         self._late = 0.0  # how late the last cycle woke after its instant (s; 0 on sim time)
@@ -184,18 +183,13 @@ class PlannerNode(Node):
         return self.get_clock().now().nanoseconds * 1e-9
 
     def _on_state(self, msg: AgvState, topic_agv: str) -> None:
-        """An AGV's state, as of its arrival (states that come while a cycle plans and
-        publishes wait, in order, until its commands are out: :class:`.DeferringIntake`)."""
-        self._intake(msg, topic_agv, self._now_s())
-
-    def _take_state(self, msg: AgvState, topic_agv: str, now: float) -> None:
         """Take an AGV's state; a bad one is reported, never fatal."""
         try:
             report = convert.state_report_from_msg(msg)
         except (TypeError, ValueError) as exc:
             self.problems.add(InputProblem("malformed", topic_agv, f"cannot read: {exc}"))
             return
-        # now = 0: on sim time before the first /clock: no judge of stamps
+        now = self._now_s()  # 0: on sim time before the first /clock: no judge of stamps
         p = self.manager.report_state(report, topic_agv, now_s=now if now > 0 else None)
         if p is not None:
             self.problems.add(p)
@@ -368,7 +362,6 @@ class PlannerNode(Node):
         finally:
             if self._gate is not None:
                 self._gate.open()
-            self._intake.drain()
 
     def _plan_and_publish(self, t: float) -> None:
         cfg = self.cfg
@@ -408,7 +401,6 @@ class PlannerNode(Node):
         out_s = self._now_s()  # the commands are out
         if self._gate is not None:  # take states again
             self._gate.open()
-        self._intake.drain()
         self.reporter.handed_out(res, out_s)
         active = sum(1 for a in snap.snapshot.agvs if a.active)
         self._publish_status(
