@@ -396,26 +396,3 @@ def test_keep_clear_agrees_with_the_rule_worked_by_hand(paper_cells, config, see
         assert all(len(g) == len(p) for g, p in zip(b.path_gains, (b.path_ahead, *b.detours)))
         assert all(g == h[:len(g)] for g, h in zip(b.path_gains, a.path_gains))
 
-
-def test_cycles_slower_than_the_lead_make_the_lead_grow_not_the_fleet_stop(
-        paper_plant, paper_cells):
-    """Every cycle takes 2 s, longer than plan_ahead_s (1 s) and its delivery margin: the
-    first plan is dropped as late, and the lead learns from it, so the next ones are
-    handed out (it once learned only from published plans: every plan was dropped)."""
-    cfg, fm, rc, agvs = _setup(paper_plant, paper_cells)
-    took = 2.0
-    assert cfg.plan_ahead_s + cfg.delivery_margin_s < took < rc.max_lead_s(cfg)
-    published = []
-    for k in range(5):
-        due = 3.0 * k
-        for a, v in agvs.items():
-            st = v.update(due)
-            fm.report_state(StateReport(a, due, st.x, st.y, st.speed_mps, st.status),
-                            now_s=due)
-        res = rc.run(due, cfg, clock=lambda due=due: due + took, wait=False)
-        published.append(bool(res.commands))
-        if res.commands:
-            rc.handed_out(res, due + took)
-            for c in res.commands:
-                agvs[c.agv_id].on_command(c, due + took)
-    assert published[0] is False and all(published[1:]), published

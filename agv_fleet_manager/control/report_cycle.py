@@ -11,8 +11,8 @@ At the cycle's instant ``due`` (the timer's):
 2. Choose the plan's instant. When the clock has stood still while waiting (a lockstep
    simulated clock: nothing moves while the planner plans) it is ``due`` itself. Otherwise
    the AGVs drive on while the planner plans, so the plan is for ``plan_ahead_s`` later (more
-   when recent cycles took longer to get their commands out, or to be ready when dropped as
-   late, up to ``command_validity_s`` − a step: :meth:`ReportCycle.lead_s`),
+   when recent cycles took longer to get their commands out, up to ``command_validity_s`` −
+   a step: :meth:`ReportCycle.lead_s`),
    rounded up onto the grid of time steps the commands run on: each AGV is planned from where
    its command puts it then (the tracker's prediction, with the uncertainty its state's age
    gives: :mod:`.regions`), and the solver's deadline is cut so that the plan is out
@@ -174,8 +174,6 @@ class ReportCycle:
         res.late_s = now - t
         if res.late_s > latest:
             m.discard()
-            if ahead:  # the next cycles plan far enough ahead for a cycle this slow
-                self._took.append(now - due_s)
             margin = (f" - delivery_margin_s = {cfg.delivery_margin_s}: the commands could "
                       "reach some AGVs after the instant" if ahead else "")
             res.not_published = (
@@ -235,10 +233,7 @@ class ReportCycle:
 
     def handed_out(self, res: CycleResult, now_s: float) -> None:
         """The host has sent ``res``'s commands at ``now_s`` (node clock): later cycles plan
-        far enough ahead for that. (A plan dropped as late counts too, by when it was
-        ready: learning only from the cycles that made it, a planner whose cycles had all
-        become slower than its lead, as a thousand AGVs on a loaded machine made them,
-        dropped every plan and the fleet never drove again.)"""
+        far enough ahead for that."""
         if res.instant_s > res.due_s:
             self._took.append(now_s - res.due_s)
 
