@@ -132,13 +132,12 @@ def keep_clear(snapshot: FleetSnapshot, regions: dict[str, frozenset[int]], cell
             out.append(a)
             continue
         lens = [cut_len(*next(segs_left)) for _ in range(1 + len(a.detours))]
-        path = a.path_ahead[: lens[0]]
-        detours = tuple(dt if len(dt) < 2 else dt[:n] for dt, n in zip(a.detours, lens[1:]))
-        if path == a.path_ahead and detours == a.detours:
+        if lens == [len(p) for p in (a.path_ahead, *a.detours)]:
             out.append(a)
             continue
         cut_ids.append(a.agv_id)
-        lens = (len(path),) + tuple(len(dt) for dt in detours)
+        path = a.path_ahead[: lens[0]]
+        detours = tuple(dt[:n] for dt, n in zip(a.detours, lens[1:]))
         gains = tuple(g[:n] for g, n in zip(a.path_gains, lens))
         out.append(replace(a, path_ahead=path, detours=detours, path_gains=gains))
     return FleetSnapshot(tuple(out), time_s=snapshot.time_s, cycle=snapshot.cycle), \

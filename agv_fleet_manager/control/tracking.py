@@ -402,13 +402,8 @@ class FleetTracker:
                         if behind:
                             regions[a] = behind
                         lagging.append((age, a, pred[1], tr.command.plan_id))
-                if tr.loop_start is None:  # the cells of cell_at up to the route's end
-                    ahead = tr.path[index : index + max(self.lookahead, 0)]
-                else:
-                    ahead = []
-                    for k in range(self.lookahead):
-                        ahead.append(tr.cell_at(index + k))
-                agvs.append(AgvSnapshot(a, tuple(ahead), active=len(ahead) > 1))
+                ahead = tr.path_ahead(self.lookahead, index)
+                agvs.append(AgvSnapshot(a, ahead, active=len(ahead) > 1))
             inputs = tuple((a, tr.heard_s if math.isfinite(tr.heard_s) else None,
                             tr.task.task_id if tr.task is not None else "")
                            for a, tr in self.tracks.items())

@@ -116,15 +116,17 @@ class Vehicle:
             return None
         return self.path[self.loop_start + (i - self.loop_start) % (L - self.loop_start)]
 
-    def path_ahead(self, n: int) -> tuple[CellId, ...]:
-        """The next ``n`` cells of its route from where it is (fewer where the route ends)."""
+    def path_ahead(self, n: int, index: int | None = None) -> tuple[CellId, ...]:
+        """The next ``n`` cells of its route from where it is, or from route index
+        ``index`` (fewer where the route ends)."""
         if self.path is None:
             return () if self.cell is None else (self.cell,)
+        i = self.index if index is None else index
         if self.loop_start is None:  # the cells of cell_at up to the route's end
-            return tuple(self.path[self.index : self.index + max(n, 0)])
+            return tuple(self.path[i : i + max(n, 0)])
         out = []
         for k in range(n):
-            c = self.cell_at(self.index + k)
+            c = self.cell_at(i + k)
             if c is None:
                 break
             out.append(c)
