@@ -121,7 +121,13 @@ def test_every_agv_receives_commands_and_moves(fleet):
     for a in IDS:
         c = m.commands[a][-1]
         assert c["n"] == 6 and c["valid_for"] == pytest.approx(VALIDITY_S)
-    assert all(s["backend"] == "sa" for s in m.statuses if s["cycle"] > 0)
+    # A cycle that comes before an AGV's first state has got through holds everyone (its
+    # position is unknown): right, and a matter of DDS discovery's timing. Every other cycle
+    # is planned by the backend asked for.
+    planned = [s for s in m.statuses if s["cycle"] > 0
+               and not (s["backend"] == "hold" and "no usable state yet" in s["message"])]
+    other = [(s["cycle"], s["backend"], s["message"]) for s in planned if s["backend"] != "sa"]
+    assert planned and not other, f"cycles not planned by sa: {other[:5]}"
 
 
 def test_bad_input_is_reported_and_planning_continues(fleet):
