@@ -147,6 +147,8 @@ MODULE_LAYERS = {
     "test_task_interface.py": ("dds",),
     "test_report_faults.py": ("unit",),
     "test_report_cycle.py": ("unit",),
+    "test_hazard.py": ("unit",),
+    "test_hazard_loop.py": ("sim",),
     "test_validator.py": ("unit",),
     "test_vda5050.py": ("unit",),
     "test_vda5050_mqtt.py": ("mqtt",),

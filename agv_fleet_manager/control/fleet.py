@@ -31,6 +31,7 @@ import numpy as np
 
 from ..core.blocks import find_blocks
 from ..core.cells import CellGraph
+from ..core.clearance import plane_conflicts
 from ..core.routes import RouteDatabase
 from ..core.types import AgvSnapshot, FleetSnapshot, Plan, PlanningConfig
 from .block_view import block_view
@@ -38,6 +39,7 @@ from .blocks import BlockAllocation, BlockTable
 from .coordination import Coordinator
 from .cycle import CycleOutcome, PlanningCycle
 from .detours import DetourPolicy
+from .hazard import hold_command, stop_holds
 from .maneuver_rule import ManeuverRule
 from .messages import CommandSpec, InputProblem, StateReport, TaskSpec
 from .regions import keep_clear
@@ -114,6 +116,11 @@ class FleetManager:
         self.tour_yields = (TourYields(cells, self.routes, self.block_table, config)
                             if self.block_table is not None else None)
         self.last_yields: tuple[TourYield, ...] = ()
+        # out-of-cycle holds (.hazard): how many stops were met, the holds for the host to
+        # send at once, and what happened, for the next cycle's status
+        self.hazards = 0
+        self._holds: list[CommandSpec] = []
+        self._hazard_notes: list[str] = []
 
     @property
     def controller(self):
@@ -197,7 +204,12 @@ class FleetManager:
             i = self.by_id.get(topic_agv or r.agv_id)
             v = self.vehicles[i] if i is not None else None
             before = (v.cell, v.stamp_s) if v is not None else None
+            was_error = v is not None and v.bad is not None and v.bad.kind == "agv_error"
             p = self.tracker.update_state(r, topic_agv, now_s)
+            if (p is not None and p.kind == "agv_error" and v is not None and v.bad is p
+                    and not was_error and v.cell is not None):
+                self._stopped(v, now_s if now_s is not None and math.isfinite(now_s)
+                              else r.stamp_s)
             r = self.tracker.as_of_arrival(r, now_s)  # the stamp the tracker took
             if p is None and v is not None and v.stamp_s == r.stamp_s and before[0] is not None:
                 # standing still before the first cycle is not waiting: no one was told to go
@@ -217,6 +229,41 @@ class FleetManager:
                                                      or v.cell != before[0]):
                     self._check_arrival(v, r.stamp_s)
             return p
+
+    def _stopped(self, v: Vehicle, now_s: float) -> None:
+        """``v`` has just reported STATUS_ERROR: hold at once the AGVs whose commands would
+        take them near it (:mod:`.hazard`), and remember the holds as their commands."""
+        body = {int(v.cell), *map(int, self.cells.neighbours(v.cell))}
+        cmds = {t.agv_id: t.command for t in self.vehicles
+                if t.command is not None and t is not v}
+        pc = plane_conflicts(self.cells, self.config.safety_distance_m)
+        seen = {t.agv_id: t.pose_xy[:2] for t in self.vehicles if t.pose_xy is not None}
+        holds = stop_holds({v.agv_id: body}, cmds, now_s, (pc.near_ptr, pc.near_idx), seen)
+        out = [hold_command(cmds[h.agv_id], h.cell, h.xy, now_s) for h in holds]
+        self.hazards += 1
+        if out:
+            self.tracker.note_commands(out)
+            self._holds.extend(out)
+        self._hazard_notes.append(
+            f"{v.agv_id} stopped (STATUS_ERROR) at cell {v.cell} at {now_s:.2f} s: "
+            + (f"{len(out)} AGV(s) whose commands came near it held at once: "
+               + ", ".join(f"{h.agv_id} at cell {h.cell}" for h in holds[:8])
+               + (" ..." if len(holds) > 8 else "") if holds
+               else "no AGV's command came near it"))
+
+    def take_holds(self) -> list[CommandSpec]:
+        """The out-of-cycle holds to send now (then forgotten here). A host that takes state
+        reports sends them as soon as :meth:`report_state` returns: the tracker already
+        counts them as what those AGVs were told."""
+        with self.tracker.lock:
+            out, self._holds = self._holds, []
+            return out
+
+    def take_hazard_notes(self) -> list[str]:
+        """What the out-of-cycle holds did since the last call (for the cycle's status)."""
+        with self.tracker.lock:
+            out, self._hazard_notes = self._hazard_notes, []
+            return out
 
     # -- the cycle ------------------------------------------------------------------------
 

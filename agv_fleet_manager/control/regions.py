@@ -58,6 +58,31 @@ def trail(tr: Vehicle, at_s: float, trust_s: float, cell: CellId) -> frozenset[i
     return frozenset(out - {cell})
 
 
+#: a pose this far (m) or less from its cell's centre stands on the centre
+ON_CENTRE_M = 1e-3
+#: a report of less than this speed (m/s): it stands where it reports
+STANDING_MPS = 0.02
+
+
+def straddled(cells: CellGraph, tr: Vehicle) -> frozenset[int]:
+    """The lane neighbours of ``tr``'s cell that its body reaches into when it stands at its
+    last reported pose off the cell's centre (it stopped between two cells: broken down,
+    or it refused a command on its way): those the pose is nearer than the cell's centre
+    is. Empty when it stands on the centre."""
+    if tr.pose_xy is None or tr.cell is None:
+        return frozenset()
+    x, y = tr.pose_xy[0], tr.pose_xy[1]
+    cx, cy = cells.xy[tr.cell]
+    if math.hypot(x - cx, y - cy) <= ON_CENTRE_M:
+        return frozenset()
+    out = set()
+    for n in cells.neighbours(tr.cell):
+        nx, ny = cells.xy[n]
+        if math.hypot(x - nx, y - ny) < math.hypot(cx - nx, cy - ny) - ON_CENTRE_M:
+            out.add(int(n))
+    return frozenset(out)
+
+
 def uncontrolled_radius_m(config: PlanningConfig, tr: Vehicle, at_s: float) -> float:
     """How far (m) from where it reported itself a non-compliant AGV may be at ``at_s``."""
     t = max(at_s - tr.stamp_s, 0.0)

@@ -40,6 +40,7 @@ from dataclasses import dataclass, field, replace
 from .fleet import CycleDecision, FleetManager
 from .messages import EPS_T, CommandSpec, WaypointSpec, build_commands, command_cell_at
 from .params import PlannerNodeConfig
+from .regions import STANDING_MPS
 
 #: the most of a period a cycle waits for the states of its instant
 STATE_WAIT_SHARE = 0.1
@@ -54,7 +55,8 @@ STILL_CLOCK_SLICE_S = 0.05
 #: a solve is never given less than this (wall s); a plan that then comes too late is not
 #: handed out, and the AGVs keep their commands
 MIN_DEADLINE_S = 0.05
-STANDING_MPS = 0.02  # a report of less than this speed (m/s): it stands where it reports
+#: a command stamped no later than the AGV's last one is stamped this much after it (s)
+NEWER_S = 1e-3
 
 
 @dataclass
@@ -70,6 +72,7 @@ class CycleResult:
     late_s: float = 0.0  # how long after instant_s the plan was ready
     not_published: str = ""  # why the plan was not handed out
     notes: list[str] = field(default_factory=list)
+    stops: list[str] = field(default_factory=list)  # AGVs that stopped since, who was held
 
 
 class ReportCycle:
@@ -158,9 +161,11 @@ class ReportCycle:
                                                - clock()))
         if taking is not None:
             taking()
+        hazards = m.hazards
         decision = m.plan_cycle(t, self.cycle, stale_after_s=stale_s,
                                 deadline_s=deadline, require_all=cfg.require_all_agvs)
         res = CycleResult(self.cycle, due_s, t, decision, synced=synced)
+        res.stops.extend(m.take_hazard_notes())
         if not synced:
             res.notes.append("some AGV states for this instant did not arrive within "
                              f"{wait_s:g} s")
@@ -181,12 +186,19 @@ class ReportCycle:
                 f"late_tolerance_s = {cfg.late_tolerance_s}{margin}); not published, the "
                 "AGVs keep their previous commands")
             return res
+        if m.hazards != hazards:  # an AGV stopped while this cycle planned (see .hazard)
+            m.discard()
+            res.not_published = (
+                "an AGV reported STATUS_ERROR while this cycle planned (its plan had it drive "
+                "on); not published: the AGVs keep their commands, those near it hold (the "
+                "notes say who)")
+            return res
         cmds = build_commands(out.plan, t, m.cells, planning.dt_s, cfg.command_validity_s,
                               self.cycle, cfg.frame_id)
         cmds = [c for c in cmds if not m.is_ghost(c.agv_id)]
         if ahead:
             cmds = self._with_prefix(cmds, now, t, planning.dt_s)
-        cmds = self._holds_where_reported(cmds)
+        cmds = self._newer_than_sent(self._holds_where_reported(cmds))
         m.hand_out(out.plan, cmds)
         res.commands = cmds
         return res
@@ -228,6 +240,24 @@ class ReportCycle:
                         == c.waypoints[0].cell):
                     x, y = float(pose[0]), float(pose[1])
                     c = replace(c, waypoints=tuple(replace(w, x=x, y=y) for w in c.waypoints))
+                out.append(c)
+        return out
+
+    def _newer_than_sent(self, cmds: list[CommandSpec]) -> list[CommandSpec]:
+        """Each command newer than the last one its AGV was sent: an out-of-cycle hold
+        (:mod:`.hazard`) is stamped when it is sent, which can be after this plan's first
+        time step, and an AGV takes only a newer command. Such a command's stamp moves just
+        past the hold's; its waypoints and expiry stay. (Cycles' own stamps grow by a
+        period: for them this changes nothing.)"""
+        out = []
+        with self.manager.tracker.lock:
+            tracks = self.manager.tracker.tracks
+            for c in cmds:
+                tr = tracks.get(c.agv_id)
+                prev = tr.command if tr is not None else None
+                if prev is not None and c.stamp_s <= prev.stamp_s + EPS_T:
+                    st = prev.stamp_s + NEWER_S
+                    c = replace(c, stamp_s=st, valid_for_s=c.expires_s - st)
                 out.append(c)
         return out
 

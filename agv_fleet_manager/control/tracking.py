@@ -29,7 +29,7 @@ from .messages import (
     check_state_report,
     command_cell_at,
 )
-from .regions import trail, uncontrolled_region
+from .regions import STANDING_MPS, straddled, trail, uncontrolled_region
 from .report_checks import FUTURE_TOLERANCE_S, check_stamp, judge_compliance, judge_duplicate
 from .vehicle import Vehicle
 
@@ -383,6 +383,8 @@ class FleetTracker:
                         regions[a] = uncontrolled_region(self.cells, self.config, tr, now_s)
                     elif pred is not None:  # it may have stopped anywhere since its state
                         regions[a] = trail(tr, now_s, 0.0, cell) | ({tr.cell} - {cell})
+                    elif stopped and (between := straddled(self.cells, tr)):
+                        regions[a] = between  # stopped between two cells' centres
                     notes.append(f"{a}: fixed obstacle at cell {cell}"
                                  + (f" (by its plan {tr.command.plan_id})" if pred else "")
                                  + f": {why}")
@@ -402,6 +404,9 @@ class FleetTracker:
                         if behind:
                             regions[a] = behind
                         lagging.append((age, a, pred[1], tr.command.plan_id))
+                if a not in regions and abs(tr.pose_speed_mps) < STANDING_MPS and (
+                        between := straddled(self.cells, tr)):
+                    regions[a] = between  # it stands between two cells' centres (held)
                 ahead = tr.path_ahead(self.lookahead, index)
                 agvs.append(AgvSnapshot(a, ahead, active=len(ahead) > 1))
             inputs = tuple((a, tr.heard_s if math.isfinite(tr.heard_s) else None,

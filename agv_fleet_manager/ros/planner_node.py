@@ -193,6 +193,20 @@ class PlannerNode(Node):
         p = self.manager.report_state(report, topic_agv, now_s=now if now > 0 else None)
         if p is not None:
             self.problems.add(p)
+            if p.kind == "agv_error":
+                self._send_holds()
+
+    def _send_holds(self) -> None:
+        """The out-of-cycle holds an AGV's stop called for (control.hazard), sent at once."""
+        holds = self.manager.take_holds()
+        for c in holds:
+            pub = self._cmd_pubs.get(c.agv_id)
+            if pub is not None:
+                pub.publish(route_command_cdr(c))
+        if holds:
+            self.get_logger().warning(
+                f"an AGV stopped (STATUS_ERROR): held at once {len(holds)} AGV(s) whose "
+                f"commands came near it: {', '.join(c.agv_id for c in holds[:10])}")
 
     def _submit(self, msg: Task) -> TaskEvent:
         ev = self.desk.submit(convert.task_spec_from_msg(msg), self._now_s())
@@ -372,7 +386,7 @@ class PlannerNode(Node):
         self._publish_task_events()
         cycle, decision, snap = res.cycle, res.decision, res.decision.snapshot
         problems = self.problems.take()
-        notes = list(snap.notes) + res.notes
+        notes = res.stops + list(snap.notes) + res.notes  # (the status shows the first few)
         if self._overruns:
             notes.append(f"{self._overruns} cycle overrun(s) so far")
         instant = res.instant_s
