@@ -547,6 +547,13 @@ class Run:
             self.c["reports"] += 1
             if p is not None:
                 self.problems[p.kind] += 1
+            holds = self.fm.take_holds()  # an AGV stopped: those near it hold at once
+            if holds:
+                self.c["hazard_holds"] += len(holds)
+                for c in holds:
+                    why = self.emu.on_command(c.agv_id, c, now)
+                    if why and why != "ignored":
+                        self.refusals[_kind_of("hold: " + why)] += 1
         self.report_s += time.perf_counter() - t0
 
     def _cycle(self, due: float) -> tuple[float, list] | None:
@@ -765,6 +772,7 @@ class Run:
             "plans_not_validated": self.c["plans_not_validated"],
             "fallbacks": dict(self.fallbacks.most_common()),
             "commands": self.c["commands"], "commands_ignored": self.c["commands_ignored"],
+            "hazard_holds": self.c["hazard_holds"],
             "refusals": dict(self.refusals.most_common(8)),
             "reports": self.c["reports"], "report_problems": dict(self.problems),
             "faults_injected": self.c["faults"], "faults_skipped": self.c["faults_skipped"],

@@ -109,6 +109,11 @@ def stand(emu):
     return emu.observe({"agv07": {"ignore_commands": "stand"}})
 
 
+@pytest.fixture(scope="module")
+def breakdown(emu):
+    return emu.observe({"agv08": {"breakdown": True}})
+
+
 def observe_then_return(emu: Emulator, agv: str, faults) -> Observation:
     """Observe ``faults``, then put ``agv`` back on its route (it drove or jumped off)."""
     try:
@@ -288,6 +293,17 @@ def test_ignore_commands_stand_is_planned_where_it_stands(stand):
     obs = stand
     assert obs.report["commands"]["ignored"] > 0
     assert obs.report["commands"]["per_agv"]["agv07"] >= 2, obs.summary()
+    no_near_miss(obs)
+
+
+def test_breakdown_is_reported_as_agv_error_and_kept_apart(breakdown):
+    """It stops where it is and reports STATUS_ERROR: named, planned as a fixed obstacle,
+    its stop met at once (the holds it called for are in the status), nobody near it."""
+    obs = breakdown
+    text = obs.text()
+    assert "agv_error agv08: it reports STATUS_ERROR" in text, text[:500]
+    assert "agv08 stopped (STATUS_ERROR)" in text, text[:500]
+    assert any("agv08" in s["stale"] for s in obs.statuses), obs.summary()
     no_near_miss(obs)
 
 

@@ -21,7 +21,8 @@ still follows its commands), ``bad_pose`` (that pose reported instead of the tru
 and how it drives: ``ignore_commands`` (``last``: keeps its last command, ``stand``,
 ``move``: drives on along the lanes, straightest at each branch from the first, never
 waiting), ``too_fast`` (its commanded cells at that multiple of
-the speed), ``off_route`` (leaves its commanded cells at the first branch). Actions:
+the speed), ``off_route`` (leaves its commanded cells at the first branch), ``breakdown``
+(stops where it is at once, reports STATUS_ERROR and takes no command until cleared). Actions:
 ``jump`` (teleport to ``(x, y)`` or a random free lane cell) and ``share_id`` (a second,
 parked vehicle at ``(x, y)`` or a random free cell publishing under this AGV's id; None
 removes it). :class:`~agv_fleet_manager.sim.emulator_metrics.Metrics` records what was
@@ -46,7 +47,7 @@ from dataclasses import fields, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..control.messages import STATUS_HOLDING, STATUS_MOVING, CommandSpec
+from ..control.messages import STATUS_ERROR, STATUS_HOLDING, STATUS_MOVING, CommandSpec
 from ..core.cells import CellGraph, CellId
 from .emulator_faults import Faults, FreeMover, check_number, successors, update_faults
 from .emulator_metrics import Metrics
@@ -127,7 +128,8 @@ class EmulatedAgv:
         return replace(s, x=m.xy[0], y=m.xy[1], yaw=m.yaw, cell=m.cell, edge_from="",
                        edge_to="", edge_offset_m=0.0,
                        speed_mps=m.speed_mps if m.moving else 0.0,
-                       status=STATUS_MOVING if m.moving else STATUS_HOLDING)
+                       status=STATUS_ERROR if self.faults.breakdown else
+                       STATUS_MOVING if m.moving else STATUS_HOLDING)
 
     def next_s(self) -> float:
         return min(self.next_measure_s, self.pending[0][0]) if self.pending else \
@@ -172,7 +174,7 @@ class EmulatedAgv:
                 m = self.mover = FreeMover(self.cells, v.cell, (x, y), yaw, 0.0, now_s,
                                            getattr(v, "target", None), path)
             m.release, m.beyond = False, not f.too_fast
-            m.speed_mps = 0.0 if f.ignore_commands == "stand" else \
+            m.speed_mps = 0.0 if f.ignore_commands == "stand" or f.breakdown else \
                 self.speed_mps * (f.too_fast or 1.0)
             return "uncontrolled"
         if m is None:

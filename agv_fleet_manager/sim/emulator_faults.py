@@ -29,12 +29,13 @@ class Faults:
     ignore_commands: str = ""
     too_fast: float = 0.0
     off_route: bool = False
+    breakdown: bool = False
 
     @property
     def uncontrolled(self) -> bool:
         """It drives by itself (a :class:`FreeMover`), not by its commands."""
         return self.ignore_commands in ("stand", "move") or bool(self.too_fast) or \
-            self.off_route
+            self.off_route or self.breakdown
 
 
 def _pose(v, what: str, finite: bool = True) -> tuple[float, float]:
@@ -85,7 +86,7 @@ def update_faults(current: Faults, changes: Mapping, agv_id: str = "?"
         elif k == "too_fast":
             new[k] = 0.0 if v in (0, False) else check_number(
                 v, what + " (a speed factor)", 1.01, 20.0)
-        elif k in ("freeze", "off_route"):
+        elif k in ("freeze", "off_route", "breakdown"):
             new[k] = _flag(v, what)
         elif k == "bad_pose":
             new[k] = None if v is None else _pose(v, what, finite=False)
