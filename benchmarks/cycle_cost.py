@@ -57,7 +57,7 @@ PARTS = [
     ("    validation", "validator.py", "validate"),
     ("  commands", "messages.py", "build_commands"),
     ("  command prefix", "report_cycle.py", "_with_prefix"),
-    ("  holds where reported", "report_cycle.py", "_holds_where_reported"),
+    ("  starts where reported", "report_cycle.py", "_starts_where_reported"),
     ("  hand out", "fleet.py", "hand_out"),
     ("state intake (report_state)", "fleet.py", "report_state"),
 ]

@@ -11,7 +11,7 @@ import math
 import pytest
 
 from agv_fleet_manager.control.factory import make_fleet_manager, planner_controller
-from agv_fleet_manager.control.hazard import stop_holds
+from agv_fleet_manager.control.hazard import hold_command, stop_holds
 from agv_fleet_manager.control.messages import (
     STATUS_ERROR,
     STATUS_MOVING,
@@ -194,4 +194,55 @@ def test_an_agv_stopped_between_two_cells_is_kept_clear_of_on_the_side_it_leans_
     assert res.regions.get("agv01") == frozenset({P[15]})
     _report(fm, paper_cells, "agv01", P[14], 1.5, STATUS_ERROR, 0.0, xy=(7.0, 0.0))
     assert "agv01" not in fm.tracker.snapshot(1.5, 2, 5.0).regions  # on the centre
+    fm.shutdown()
+
+
+def test_a_hold_on_a_clock_standing_at_the_last_commands_instant_is_still_newer(paper_cells,
+                                                                             lane):
+    """Lockstep: the clock stands at the cycle instant, and an AGV's error report at that
+    instant calls for holds stamped at it too: a hold the vehicle refused as not newer would
+    leave it driving."""
+    P, _ = lane
+    prev = _cmd(paper_cells, "Y", P[8:14], t0=3.0, plan_id=7)
+    hold = hold_command(prev, P[8], (4.0, 0.0), 3.0)
+    assert hold.stamp_s > prev.stamp_s and hold.expires_s == pytest.approx(prev.expires_s)
+    v = MockAgv("Y", paper_cells, P[8], 0.5)
+    assert v.on_command(prev, 3.0)[0]
+    assert v.on_command(hold, 3.0)[0]
+
+
+def test_an_agv_reported_past_its_schedule_is_held_where_it_reported(paper_cells, lane):
+    P, near = lane
+    cmds = {"Y": _cmd(paper_cells, "Y", P[8:14])}
+    (h,) = stop_holds({"X": {P[13], P[14], P[15]}}, cmds, 0.5, near, {"Y": (4.6, 0.0)})
+    assert h.xy == pytest.approx((4.6, 0.0)) and h.cell == P[9]  # a move later than 0.5 s's
+
+
+def test_the_next_command_of_an_agv_held_between_cells_starts_where_it_stands(
+        paper_plant, paper_cells, lane):
+    """Held a little past its cell's centre, it is next told to drive on from there, not
+    from the centre behind it; held short of its next cell's centre, it drives on from that
+    centre (from where it stands, the first move would be longer than a step's drive)."""
+    P, _ = lane
+    cfg, fm = _fleet(paper_plant, paper_cells)
+    rc = ReportCycle(fm)
+    go = _cmd(paper_cells, "agv02", [P[8], P[8], P[9], P[10]], t0=3.0, plan_id=2)
+    _report(fm, paper_cells, "agv02", P[8], 2.5, speed=0.0, xy=(4.15, 0.0))
+    (c,) = rc._starts_where_reported([go])
+    assert [w.x for w in c.waypoints] == pytest.approx([4.15, 4.15, 4.5, 5.0])
+    _report(fm, paper_cells, "agv02", P[9], 2.6, speed=0.0, xy=(4.4, 0.0))
+    go9 = _cmd(paper_cells, "agv02", [P[9], P[10]], t0=3.0, plan_id=3)
+    (c,) = rc._starts_where_reported([go9])
+    assert [w.x for w in c.waypoints] == pytest.approx([4.5, 5.0])
+    fm.shutdown()
+
+
+def test_localisation_noise_is_not_a_body_between_two_cells(paper_plant, paper_cells, lane):
+    P, _ = lane
+    cfg, fm = _fleet(paper_plant, paper_cells)
+    for f in paper_plant.fleet:
+        x, y = map(float, paper_cells.xy[paper_cells.node_cell[f.start]])
+        _report(fm, paper_cells, f.agv_id, None, 0.0, STATUS_ERROR, 0.0, xy=(x + 0.005,
+                                                                            y + 0.003))
+    assert not fm.tracker.snapshot(0.5, 1, 5.0).regions
     fm.shutdown()

@@ -5,7 +5,7 @@ In both runs a ``share_id`` fault (a second vehicle publishing under the AGV's i
 planner command the real AGV from the twin's cell; the AGV refused that command in the first
 half of a move between two cells and stopped there (the mock AGV stops with STATUS_ERROR on a
 refused command), 0.23 m past its cell's centre. From then on every command it got was a hold
-at its reported position (``ReportCycle._holds_where_reported``, issue 15 item 2: never hold
+at its reported position (``ReportCycle._starts_where_reported``, issue 15 item 2: never hold
 an AGV behind where it says it stands; its nearest cell is still the held cell), and the
 mock AGV refuses every waypoint farther than 0.05 m from its cell's centre
 (``MockAgv._check``). So it stayed in ERROR, a fixed obstacle, for the rest of the run (it

@@ -44,32 +44,52 @@ class HazardHold:
 
 
 def _stop_point(wps, k: int, now_s: float, reported: tuple[float, float] | None
-                ) -> tuple[CellId, tuple[float, float]]:
+                ) -> tuple[CellId, tuple[float, float], tuple[CellId, ...]]:
     """Where an AGV on waypoint ``k`` of its command at ``now_s`` stops at once: the
     point the command has it at (between waypoints k and k + 1 on the straight line), or
     its reported position where that is farther along; in the cell whose centre is nearer
-    (a hold's position lies in its cell)."""
+    (a hold's position lies in its cell); and the cells it stands between."""
+    if reported is not None:  # reported on a later move (ahead of its schedule): there
+        for i in range(min(len(wps) - 2, k + REPORT_AHEAD_MOVES), k, -1):
+            g = _along(wps[i], wps[i + 1], reported)
+            if g is not None:
+                return _between(wps[i], wps[i + 1], g)
     a = wps[k]
     if k + 1 >= len(wps) or wps[k + 1].cell == a.cell or now_s < a.stamp_s:
-        return a.cell, (a.x, a.y)
+        return a.cell, (a.x, a.y), (a.cell,)
     b = wps[k + 1]
-    dx, dy = b.x - a.x, b.y - a.y
     f = min(1.0, max(0.0, (now_s - a.stamp_s) / max(b.stamp_s - a.stamp_s, EPS_T)))
-    if reported is not None:
-        n2 = dx * dx + dy * dy
-        g = ((reported[0] - a.x) * dx + (reported[1] - a.y) * dy) / n2 if n2 > 0 else 0.0
-        off = abs((reported[0] - a.x) * dy - (reported[1] - a.y) * dx) / math.sqrt(n2) \
-            if n2 > 0 else math.inf
-        if off <= math.sqrt(n2) and 0.0 <= g <= 1.0:  # on this move: never behind it
-            f = max(f, g)
-    xy = (a.x + f * dx, a.y + f * dy)
-    return (a.cell if f <= 0.5 else b.cell), xy
+    g = _along(a, b, reported) if reported is not None else None
+    return _between(a, b, f if g is None else max(f, g))  # never behind its report
+
+
+#: how many moves past its schedule a report is looked for (_stop_point)
+REPORT_AHEAD_MOVES = 4
+
+
+def _along(a, b, p) -> float | None:
+    """How far along the move from waypoint ``a`` to ``b`` (0..1) point ``p`` lies, if it
+    lies on it (within half the move's length of the line); None if not, or if a and b are
+    the same cell."""
+    dx, dy = b.x - a.x, b.y - a.y
+    n2 = dx * dx + dy * dy
+    if a.cell == b.cell or n2 <= 0:
+        return None
+    g = ((p[0] - a.x) * dx + (p[1] - a.y) * dy) / n2
+    off = abs((p[0] - a.x) * dy - (p[1] - a.y) * dx) / math.sqrt(n2)
+    return g if 0.0 <= g <= 1.0 and off <= 0.5 * math.sqrt(n2) else None
+
+
+def _between(a, b, f: float) -> tuple[CellId, tuple[float, float], tuple[CellId, ...]]:
+    """The point ``f`` of the way from waypoint ``a`` to ``b``, in the nearer one's cell."""
+    xy = (a.x + f * (b.x - a.x), a.y + f * (b.y - a.y))
+    return (a.cell if f <= 0.5 else b.cell), xy, (a.cell, b.cell)
 
 
 def _route_from(cmd: CommandSpec, now_s: float, reported: tuple[float, float] | None
-                ) -> tuple[list[CellId], CellId, tuple[float, float]]:
-    """(the cells ``cmd`` has its AGV on from ``now_s`` to its expiry, in order; the cell
-    and point where it stops if held now)."""
+                ) -> tuple[list[CellId], tuple]:
+    """(the cells ``cmd`` has its AGV on from ``now_s`` to its expiry, in order; where it
+    stops if held now: :func:`_stop_point`)."""
     wps = cmd.waypoints
     k = 0
     for i, w in enumerate(wps):
@@ -83,9 +103,9 @@ def _route_from(cmd: CommandSpec, now_s: float, reported: tuple[float, float] | 
             end -= 1
     else:
         end = k + 1  # expired: it stands where it stopped
-    cell, xy = _stop_point(wps, k, now_s, reported) if end > k + 1 else (wps[k].cell, (
-        wps[k].x, wps[k].y))
-    return [w.cell for w in wps[k:end]], cell, xy
+    stop = _stop_point(wps, k, now_s, reported) if end > k + 1 else (
+        wps[k].cell, (wps[k].x, wps[k].y), (wps[k].cell,))
+    return [w.cell for w in wps[k:end]], stop
 
 
 def stop_holds(stopped: Mapping[str, Iterable[CellId]], commands: Mapping[str, CommandSpec],
@@ -108,15 +128,15 @@ def stop_holds(stopped: Mapping[str, Iterable[CellId]], commands: Mapping[str, C
     owner: dict[int, str] = {}  # blocked cell -> the AGV that blocks it (first found)
     # cell -> AGVs whose command has them on it from now on (standing commands left out)
     users: dict[int, list[str]] = {}
-    route: dict[str, tuple[list[CellId], CellId, tuple[float, float]]] = {}
+    route: dict[str, tuple[list[CellId], tuple]] = {}
     reported = reported or {}
     for a, cmd in commands.items():
         if a in stopped or cmd is None or not cmd.waypoints:
             continue
-        cells, stop, xy = _route_from(cmd, now_s, reported.get(a))
+        cells, stop = _route_from(cmd, now_s, reported.get(a))
         if all(c == cells[0] for c in cells):
             continue  # it stands anyway: every plan already has it there
-        route[a] = (cells, stop, xy)
+        route[a] = (cells, stop)
         for c in set(cells[1:]):  # the cells it would enter (or stays on) from now
             users.setdefault(int(c), []).append(a)
     held: dict[str, HazardHold] = {}
@@ -139,20 +159,26 @@ def stop_holds(stopped: Mapping[str, Iterable[CellId]], commands: Mapping[str, C
         for a in users.get(c, ()):
             if a in held:
                 continue
-            cells, stop, xy = route[a]
+            cells, (stop, xy, span) = route[a]
             cause = owner[c]
             h = HazardHold(a, int(stop), (float(xy[0]), float(xy[1])),
                            cause if cause in stopped else held[cause].cause)
             held[a] = h
             out.append(h)
-            block({cells[0], *cells[1:2], stop}, a)  # it stands between two of these now
+            block(set(span), a)  # it stands between these now
     return out
+
+
+#: a hold is stamped at least this much after the command it replaces (s): an AGV takes only
+#: a newer command, and on a clock that stands still the hold's instant can be that one's
+NEWER_S = 1e-3
 
 
 def hold_command(prev: CommandSpec, cell: CellId, xy: tuple[float, float], now_s: float
                  ) -> CommandSpec:
-    """A hold at ``xy`` in ``cell`` from ``now_s`` (newer than ``prev``, the AGV's last
-    command, and valid as long: the next cycle replans it)."""
-    valid = max(prev.expires_s - now_s, 1.0)
+    """A hold at ``xy`` in ``cell`` from ``now_s``: newer than ``prev``, the AGV's last
+    command, and valid as long (the next cycle replans it)."""
+    stamp = max(now_s, prev.stamp_s + NEWER_S)
+    valid = max(prev.expires_s - stamp, 1.0)
     wp = WaypointSpec(now_s, float(xy[0]), float(xy[1]), int(cell))
-    return CommandSpec(prev.agv_id, prev.plan_id, now_s, (wp,), valid, True, prev.frame_id)
+    return CommandSpec(prev.agv_id, prev.plan_id, stamp, (wp,), valid, True, prev.frame_id)

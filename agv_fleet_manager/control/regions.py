@@ -58,8 +58,9 @@ def trail(tr: Vehicle, at_s: float, trust_s: float, cell: CellId) -> frozenset[i
     return frozenset(out - {cell})
 
 
-#: a pose this far (m) or less from its cell's centre stands on the centre
-ON_CENTRE_M = 1e-3
+#: a pose this share of a cell or less from its cell's centre stands on the centre (a
+#: vehicle's localisation noise is not a body between two cells)
+ON_CENTRE_SHARE = 0.1
 #: a report of less than this speed (m/s): it stands where it reports
 STANDING_MPS = 0.02
 
@@ -67,18 +68,20 @@ STANDING_MPS = 0.02
 def straddled(cells: CellGraph, tr: Vehicle) -> frozenset[int]:
     """The lane neighbours of ``tr``'s cell that its body reaches into when it stands at its
     last reported pose off the cell's centre (it stopped between two cells: broken down,
-    or it refused a command on its way): those the pose is nearer than the cell's centre
-    is. Empty when it stands on the centre."""
+    or it refused a command on its way, or was held where it was): those the pose is
+    nearer than the cell's centre is, by more than ON_CENTRE_SHARE of a cell. Empty when it
+    stands on the centre."""
     if tr.pose_xy is None or tr.cell is None:
         return frozenset()
     x, y = tr.pose_xy[0], tr.pose_xy[1]
     cx, cy = cells.xy[tr.cell]
-    if math.hypot(x - cx, y - cy) <= ON_CENTRE_M:
+    tol = ON_CENTRE_SHARE * cells.cell_length_m
+    if math.hypot(x - cx, y - cy) <= tol:
         return frozenset()
     out = set()
     for n in cells.neighbours(tr.cell):
         nx, ny = cells.xy[n]
-        if math.hypot(x - nx, y - ny) < math.hypot(cx - nx, cy - ny) - ON_CENTRE_M:
+        if math.hypot(x - nx, y - ny) < math.hypot(cx - nx, cy - ny) - tol:
             out.add(int(n))
     return frozenset(out)
 

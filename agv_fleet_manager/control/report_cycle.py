@@ -186,20 +186,24 @@ class ReportCycle:
                 f"late_tolerance_s = {cfg.late_tolerance_s}{margin}); not published, the "
                 "AGVs keep their previous commands")
             return res
-        if m.hazards != hazards:  # an AGV stopped while this cycle planned (see .hazard)
-            m.discard()
-            res.not_published = (
-                "an AGV reported STATUS_ERROR while this cycle planned (its plan had it drive "
-                "on); not published: the AGVs keep their commands, those near it hold (the "
-                "notes say who)")
-            return res
-        cmds = build_commands(out.plan, t, m.cells, planning.dt_s, cfg.command_validity_s,
-                              self.cycle, cfg.frame_id)
-        cmds = [c for c in cmds if not m.is_ghost(c.agv_id)]
-        if ahead:
-            cmds = self._with_prefix(cmds, now, t, planning.dt_s)
-        cmds = self._newer_than_sent(self._holds_where_reported(cmds))
-        m.hand_out(out.plan, cmds)
+        # Under the tracker's lock from here until the commands are the tracker's: a stop
+        # reported meanwhile (another thread) comes either before (this plan is dropped) or
+        # after (its holds are newer than these commands).
+        with m.tracker.lock:
+            if m.hazards != hazards:  # an AGV stopped while this cycle planned (.hazard)
+                m.discard()
+                res.not_published = (
+                    "an AGV reported STATUS_ERROR while this cycle planned (its plan had it "
+                    "drive on); not published: the AGVs keep their commands, those near it "
+                    "hold (the notes say who)")
+                return res
+            cmds = build_commands(out.plan, t, m.cells, planning.dt_s,
+                                  cfg.command_validity_s, self.cycle, cfg.frame_id)
+            cmds = [c for c in cmds if not m.is_ghost(c.agv_id)]
+            if ahead:
+                cmds = self._with_prefix(cmds, now, t, planning.dt_s)
+            cmds = self._newer_than_sent(self._starts_where_reported(cmds))
+            m.hand_out(out.plan, cmds)
         res.commands = cmds
         return res
 
@@ -221,12 +225,13 @@ class ReportCycle:
                 return True
         return False
 
-    def _holds_where_reported(self, cmds: list[CommandSpec]) -> list[CommandSpec]:
-        """A hold of an AGV whose newest report says it stands on the held cell is at that
-        report's position, not the cell's centre: an AGV that stopped a little past the
-        centre (it ignores its commands, or broke down mid-move) is never told a place
-        behind where it says it is (issue 15 item 2). A moving one keeps the centre: it is
-        past its report by now."""
+    def _starts_where_reported(self, cmds: list[CommandSpec]) -> list[CommandSpec]:
+        """A command of an AGV whose newest report says it stands in the command's first
+        cell starts at that report's position, not the cell's centre: its waypoints in that
+        cell (all of them, for a hold) are there. An AGV that stopped off the centre (it
+        ignores its commands, broke down mid-move, or was held where it was: .hazard) is
+        never told a place behind where it says it is (issue 15 item 2). A moving one keeps
+        the centre: it is past its report by now."""
         out = []
         cells = self.manager.cells
         with self.manager.tracker.lock:
@@ -234,12 +239,22 @@ class ReportCycle:
             for c in cmds:
                 tr = tracks.get(c.agv_id)
                 pose = tr.pose_xy if tr is not None else None
-                if (c.hold and c.waypoints and pose is not None
+                if (c.waypoints and pose is not None
                         and abs(tr.pose_speed_mps) < STANDING_MPS
                         and cells.nearest_cell(pose[0], pose[1], c.waypoints[0].cell)[0]
                         == c.waypoints[0].cell):
                     x, y = float(pose[0]), float(pose[1])
-                    c = replace(c, waypoints=tuple(replace(w, x=x, y=y) for w in c.waypoints))
+                    w0, wps = c.waypoints[0], list(c.waypoints)
+                    nxt = next((w for w in wps if w.cell != w0.cell), None)
+                    cx, cy = cells.xy[w0.cell]
+                    # on a move, only from a place past the centre towards the next cell (from
+                    # one short of it the first move would be longer than a step's drive)
+                    if nxt is None or (x - cx) * (nxt.x - cx) + (y - cy) * (nxt.y - cy) >= 0:
+                        for k, w in enumerate(wps):
+                            if w.cell != w0.cell:
+                                break
+                            wps[k] = replace(w, x=x, y=y)
+                        c = replace(c, waypoints=tuple(wps))
                 out.append(c)
         return out
 

@@ -404,9 +404,10 @@ class FleetTracker:
                         if behind:
                             regions[a] = behind
                         lagging.append((age, a, pred[1], tr.command.plan_id))
-                if a not in regions and abs(tr.pose_speed_mps) < STANDING_MPS and (
-                        between := straddled(self.cells, tr)):
-                    regions[a] = between  # it stands between two cells' centres (held)
+                if (a not in regions and abs(tr.pose_speed_mps) < STANDING_MPS
+                        and (tr.command is None or tr.command.hold)
+                        and (between := straddled(self.cells, tr))):
+                    regions[a] = between  # told to stand, between two cells' centres
                 ahead = tr.path_ahead(self.lookahead, index)
                 agvs.append(AgvSnapshot(a, ahead, active=len(ahead) > 1))
             inputs = tuple((a, tr.heard_s if math.isfinite(tr.heard_s) else None,
