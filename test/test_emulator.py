@@ -247,3 +247,29 @@ def test_the_whole_fleet_check_merges_the_emulators_truth_files_instant_by_insta
     w = r["worst"][0]
     assert (w["t"], w["a"], w["b"], w["same_process"]) == (2.0, "agv01", "agv02", False)
     assert whole_fleet_check([f0, f1], PAPER, 0.0, 1.5)["near"] == 0
+
+
+def test_a_breakdown_stops_the_agv_where_it_is_and_reports_error_at_once():
+    from agv_fleet_manager.control.messages import STATUS_ERROR, CommandSpec, WaypointSpec
+
+    cells, emu = _emulator(rate_hz=1.0, jitter=0.0)
+    agv = emu.agv_ids()[0]
+    succ = {}
+    for a, b in sorted(cells.directed_moves):
+        succ.setdefault(a, b)
+    route = [emu.units[agv].vehicle.cell]
+    while len(route) < 7:
+        route.append(succ[route[-1]])
+    wps = tuple(WaypointSpec(float(k), *map(float, cells.xy[c]), c) for k, c in enumerate(route))
+    assert emu.on_command(agv, CommandSpec(agv, 1, 0.0, wps, 10.0, False), 0.0) == ""
+    _run(emu, 0.0, 2.5)
+    keys, xy, _ = emu.true_xy(2.5)
+    here = tuple(xy[keys.index(agv)])
+    assert math.dist(here, cells.xy[route[0]]) > 1.0  # it drove, and is between two cells
+    assert emu.set_faults(agv, {"breakdown": True}, 2.5) == ["uncontrolled"]
+    sent = emu.due(2.5)  # its state goes out at once, not at its next report
+    assert [s.status for s in sent if s.agv_id == agv] == [STATUS_ERROR]
+    _run(emu, 2.5, 5.0)
+    keys, xy, _ = emu.true_xy(5.0)
+    assert math.dist(tuple(xy[keys.index(agv)]), here) < 1e-9  # stood where it broke down
+    assert emu.on_command(agv, CommandSpec(agv, 2, 5.0, wps, 10.0, False), 5.0) == "ignored"

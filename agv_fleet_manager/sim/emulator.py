@@ -22,7 +22,8 @@ and how it drives: ``ignore_commands`` (``last``: keeps its last command, ``stan
 ``move``: drives on along the lanes, straightest at each branch from the first, never
 waiting), ``too_fast`` (its commanded cells at that multiple of
 the speed), ``off_route`` (leaves its commanded cells at the first branch), ``breakdown``
-(stops where it is at once, reports STATUS_ERROR and takes no command until cleared). Actions:
+(stops where it is, reports STATUS_ERROR at once, as a vehicle sends its state on an error,
+then at its rate, and takes no command until cleared). Actions:
 ``jump`` (teleport to ``(x, y)`` or a random free lane cell) and ``share_id`` (a second,
 parked vehicle at ``(x, y)`` or a random free cell publishing under this AGV's id; None
 removes it). :class:`~agv_fleet_manager.sim.emulator_metrics.Metrics` records what was
@@ -300,8 +301,13 @@ class Emulator:
             raise ValueError(f"no emulated AGV {agv!r}; this emulator has "
                              f"{self.agv_ids()[:20]}")
         self._catch_up(now_s)
+        was_broken = u.faults.breakdown
         u.faults, actions = update_faults(u.faults, changes, agv)
         done = [x for x in [u.set_motion(now_s)] if x]
+        if u.faults.breakdown and not was_broken:  # an error is an event: its state goes
+            u.next_measure_s = now_s  # out now (VDA 5050 2.1, 6.10), then at its rate
+            u.version += 1
+            self._push(u)
         if "jump" in actions:
             done.append(self._jump(u, actions["jump"], now_s))
         if "share_id" in actions:
