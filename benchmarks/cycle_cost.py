@@ -9,7 +9,8 @@ the cycle's share of the node's latency (``benchmarks/node_load.py`` measures th
 it isolates that share for work on it. Measures and prints; never fails on a number.
 
     .venv/bin/python benchmarks/cycle_cost.py [--agvs 1000] [--rate-hz 1] [--cycles 20]
-        [--solver highs+split] [-p NAME=VALUE ...] [--profile] [--json out.json]
+        [--solver highs+split] [-p NAME=VALUE ...] [--profile] [--gc node|default]
+        [--json out.json]
 
 Printed: per cycle, wall ms of the cycle (due instant to commands built: ``ReportCycle.run``)
 p50/p90/p99/max after ``--warmup`` cycles; cycles published/late; the state intake's cost
@@ -26,6 +27,7 @@ import pstats
 import sys
 import tempfile
 import time
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +38,11 @@ sys.path.insert(0, str(ROOT))
 from agv_fleet_manager.control.factory import make_fleet_manager, planner_controller  # noqa: E402
 from agv_fleet_manager.control.messages import StateReport, TaskSpec  # noqa: E402
 from agv_fleet_manager.control.params import planner_config_from_params  # noqa: E402
-from agv_fleet_manager.control.report_cycle import ReportCycle  # noqa: E402
+from agv_fleet_manager.control.report_cycle import (  # noqa: E402
+    ReportCycle,
+    collector_paused,
+    freeze_long_lived,
+)
 from agv_fleet_manager.core.cells import CellGraph  # noqa: E402
 from agv_fleet_manager.core.plant import load_plant  # noqa: E402
 from agv_fleet_manager.core.routes import RouteDatabase  # noqa: E402
@@ -74,6 +80,9 @@ def parse_args(argv=None):
     ap.add_argument("-p", dest="params", action="append", default=[], metavar="NAME=VALUE")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--profile", action="store_true", help="cProfile the measured cycles")
+    ap.add_argument("--gc", choices=("node", "default"), default="node",
+                    help="node: the collector as the node runs it (long-lived objects frozen "
+                    "after the start, off while a cycle runs); default: Python's own")
     ap.add_argument("--json")
     a = ap.parse_args(argv)
     a.planner = dict(parts.parse_param(p) for p in a.params)
@@ -117,10 +126,11 @@ class Bench:
             self.report_s += time.perf_counter() - t0
             self.reports += len(sts)
 
-    def cycle(self, due: float):
+    def cycle(self, due: float, gc_as_node: bool = True):
         t0 = time.perf_counter()
-        res = self.rc.run(due, self.cfg, clock=lambda: due + time.perf_counter() - t0,
-                          wait=False)
+        with collector_paused() if gc_as_node else nullcontext():
+            res = self.rc.run(due, self.cfg, clock=lambda: due + time.perf_counter() - t0,
+                              wait=False)
         took = time.perf_counter() - t0
         if res.commands:
             self.rc.handed_out(res, due + took)
@@ -132,6 +142,8 @@ def main(argv=None) -> int:
     print(f"machine: {machine()}")
     with tempfile.TemporaryDirectory() as tmp:
         b = Bench(a, Path(tmp))
+    if a.gc == "node":
+        freeze_long_lived()
     T = a.period
     walls, published, late, commanded = [], 0, 0, []
     prof = cProfile.Profile() if a.profile else None
@@ -147,7 +159,7 @@ def main(argv=None) -> int:
         measured = k > a.warmup
         if measured and prof is not None:
             prof.enable()
-        res, took = b.cycle(due)
+        res, took = b.cycle(due, a.gc == "node")
         if measured and prof is not None:
             prof.disable()
         if res.commands:
@@ -161,13 +173,14 @@ def main(argv=None) -> int:
             b.report_s, b.reports = 0.0, 0
     w = np.array(walls) * 1e3
     out = {"agvs": a.agvs, "rate_hz": a.rate_hz, "solver": a.solver, "params": a.planner,
+           "gc": a.gc,
            "cycles": len(walls), "published": published, "late": late,
            "commanded_min": min(commanded), "cycle_ms": {
                q: round(float(np.percentile(w, p)), 1)
                for q, p in (("p50", 50), ("p90", 90), ("p99", 99), ("max", 100))},
            "report_us_per_state": round(1e6 * b.report_s / max(1, b.reports), 1),
            "reports": b.reports}
-    print(f"{a.agvs} AGVs at {a.rate_hz} Hz, solver {a.solver}, params {a.planner}: "
+    print(f"{a.agvs} AGVs at {a.rate_hz} Hz, solver {a.solver}, params {a.planner}, gc {a.gc}: "
           f"{len(walls)} cycles, published {published}, late {late}, AGVs commanded "
           f"min {min(commanded)}")
     print(f"  cycle wall ms (due -> commands built): {out['cycle_ms']}")

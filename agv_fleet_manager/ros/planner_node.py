@@ -44,7 +44,7 @@ from rclpy.node import Node
 from ..control.factory import make_fleet_manager, planner_controller
 from ..control.messages import InputProblem, executed_working_rate
 from ..control.optimising import OptimisingController
-from ..control.report_cycle import ReportCycle
+from ..control.report_cycle import ReportCycle, collector_paused, freeze_long_lived
 from ..control.task_board import TaskEvent, TaskState, TransitionError
 from ..control.task_desk import TaskDesk
 from ..core.cells import CellGraph
@@ -146,6 +146,7 @@ class PlannerNode(Node):
         # On wall time the executor holds while a cycle plans and publishes (see
         # .executor); on sim time it must not: the clock's own callback would wait too.
         self._gate = None if self.get_parameter("use_sim_time").value else Gate()
+        freeze_long_lived()  # the plant and the fleet's tables: never scanned again
         self._overruns = 0
         self._due: float | None = None
         self._late = 0.0  # how late the last cycle woke after its instant (s; 0 on sim time)
@@ -372,7 +373,8 @@ class PlannerNode(Node):
 
     def _run_cycle(self, t: float) -> None:
         try:
-            self._plan_and_publish(t)
+            with collector_paused():  # (its collections came to hundreds of ms a cycle)
+                self._plan_and_publish(t)
         finally:
             if self._gate is not None:
                 self._gate.open()
