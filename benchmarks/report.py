@@ -16,6 +16,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks import report_sections  # noqa: E402
 from benchmarks import scale as scale_mod  # noqa: E402
 from benchmarks import tts as tts_mod  # noqa: E402
 from benchmarks import working_rates as wr_mod  # noqa: E402
@@ -497,6 +498,7 @@ def build(results: Path, figures: Path, md: Path) -> str:
     L += _transport_orders(results)
     L += _node_load(results)
     L += _soak(results)
+    L += report_sections.breakdowns(results)
     gifs = sorted(figures.glob("anim_*.gif"))
     if gifs:
         L += ["## Animations (the paper's supplementary movies)", "",
