@@ -294,11 +294,9 @@ def _transport_orders(results: Path) -> list[str]:
 
 def _node_load(results: Path) -> list[str]:
     """Section "The planner node under load" from node_load.json (benchmarks/node_load.py)."""
-    f = results / "node_load.json"
-    if not f.exists():
+    data, meta = report_sections.with_meta(results, "node_load")
+    if data is None:
         return []
-    meta_f = results / "node_load_meta.json"
-    meta = json.loads(meta_f.read_text()) if meta_f.exists() else {}
     L = ["## The planner node under load (issue 15)", "",
          "N emulated AGVs (`agv_emulator` processes, random phases, 10 % jitter) reporting at "
          "R Hz each, not in step with the planner, over loopback DDS to one real `planner` "
@@ -325,7 +323,7 @@ def _node_load(results: Path) -> list[str]:
          "ms | DDS delivery p50 / p99 ms | planner CPU | RSS MB (peak) | commands refused | "
          "near misses | closest bodies m | driven m (m/s per AGV) |",
          "|---|---|---|---|--:|--:|--:|--:|--:|--:|---|--:|--:|--:|--:|"]
-    for r in json.loads(f.read_text()):
+    for r in data:
         c, lat = r.get("cycles", {}), r.get("latency_ms", {})
         ins, used = lat.get("instant", {}), lat.get("used_state", {})
         dds, due = lat.get("dds_cb", {}), lat.get("due", {})
@@ -362,13 +360,10 @@ def _node_load(results: Path) -> list[str]:
 def _soak(results: Path) -> list[str]:
     """Section "Soak" from soak.json (``benchmarks/soak.py --out``: ``totals`` over its runs)
     and soak_meta.json (the commit it ran on and notes)."""
-    f = results / "soak.json"
-    if not f.exists():
+    d, meta = report_sections.with_meta(results, "soak")
+    if d is None:
         return []
-    d = json.loads(f.read_text())
     t = d.get("totals", {})
-    meta_f = results / "soak_meta.json"
-    meta = json.loads(meta_f.read_text()) if meta_f.exists() else {}
     L = ["## Soak: randomised plants, fleets and faults (issue 15)", "",
          "In-process, on a simulated clock: the planner node's cycle "
          "(`control/report_cycle.py`) against the AGV emulator (MockAgv motion, each AGV "

@@ -7,15 +7,20 @@ import json
 from pathlib import Path
 
 
+def with_meta(results: Path, name: str) -> tuple[dict | None, dict]:
+    """(``NAME.json`` of ``results`` or None if there is none, ``NAME_meta.json`` or {}:
+    the commit a result was measured on and notes on it)."""
+    f, meta_f = results / f"{name}.json", results / f"{name}_meta.json"
+    return (json.loads(f.read_text()) if f.exists() else None,
+            json.loads(meta_f.read_text()) if meta_f.exists() else {})
+
+
 def breakdowns(results: Path) -> list[str]:
     """Section "Breakdowns between cycles" from breakdowns.json (``cases``: each a
     ``benchmarks/breakdowns.py --json`` result) and breakdowns_meta.json (commit, notes)."""
-    f = results / "breakdowns.json"
-    if not f.exists():
+    d, meta = with_meta(results, "breakdowns")
+    if d is None:
         return []
-    d = json.loads(f.read_text())
-    meta_f = results / "breakdowns_meta.json"
-    meta = json.loads(meta_f.read_text()) if meta_f.exists() else {}
     L = ["## Breakdowns between cycles (issue 15)", "",
          "An AGV breaks down (stops where it is, reports STATUS_ERROR) between two cycles, "
          "while another AGV's command is about to take it within the safety distance of it. "
