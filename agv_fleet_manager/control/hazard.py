@@ -23,6 +23,7 @@ lane neighbours count too.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
@@ -103,9 +104,7 @@ def _route_from(cmd: CommandSpec, now_s: float, reported: tuple[float, float] | 
             end -= 1
     else:
         end = k + 1  # expired: it stands where it stopped
-    stop = _stop_point(wps, k, now_s, reported) if end > k + 1 else (
-        wps[k].cell, (wps[k].x, wps[k].y), (wps[k].cell,))
-    return [w.cell for w in wps[k:end]], stop
+    return [w.cell for w in wps[k:end]], _stop_point(wps[:end], k, now_s, reported)
 
 
 def stop_holds(stopped: Mapping[str, Iterable[CellId]], commands: Mapping[str, CommandSpec],
@@ -124,11 +123,10 @@ def stop_holds(stopped: Mapping[str, Iterable[CellId]], commands: Mapping[str, C
     Returns the holds, in the order they were found (breadth first from the stopped AGVs).
     """
     ptr, idx = near
-    blocked: set[int] = set()
     owner: dict[int, str] = {}  # blocked cell -> the AGV that blocks it (first found)
     # cell -> AGVs whose command has them on it from now on (standing commands left out)
     users: dict[int, list[str]] = {}
-    route: dict[str, tuple[list[CellId], tuple]] = {}
+    stops: dict[str, tuple] = {}  # AGV -> where it stops if held (_stop_point)
     reported = reported or {}
     for a, cmd in commands.items():
         if a in stopped or cmd is None or not cmd.waypoints:
@@ -136,30 +134,29 @@ def stop_holds(stopped: Mapping[str, Iterable[CellId]], commands: Mapping[str, C
         cells, stop = _route_from(cmd, now_s, reported.get(a))
         if all(c == cells[0] for c in cells):
             continue  # it stands anyway: every plan already has it there
-        route[a] = (cells, stop)
+        stops[a] = stop
         for c in set(cells[1:]):  # the cells it would enter (or stays on) from now
             users.setdefault(int(c), []).append(a)
     held: dict[str, HazardHold] = {}
-    queue: list[tuple[int, str]] = []
+    queue: deque[int] = deque()  # blocked cells whose users are still to be looked at
 
     def block(cells: Iterable[CellId], who: str) -> None:
         for c in cells:
             for n in idx[ptr[c]:ptr[c + 1]]:
                 n = int(n)
-                if n not in blocked:
-                    blocked.add(n)
+                if n not in owner:
                     owner[n] = who
-                    queue.append((n, who))
+                    queue.append(n)
 
     for a, cells in stopped.items():
         block(cells, a)
     out: list[HazardHold] = []
     while queue:
-        c, who = queue.pop(0)
+        c = queue.popleft()
         for a in users.get(c, ()):
             if a in held:
                 continue
-            cells, (stop, xy, span) = route[a]
+            stop, xy, span = stops[a]
             cause = owner[c]
             h = HazardHold(a, int(stop), (float(xy[0]), float(xy[1])),
                            cause if cause in stopped else held[cause].cause)
