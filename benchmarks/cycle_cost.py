@@ -14,8 +14,9 @@ it isolates that share for work on it. Measures and prints; never fails on a num
 
 Printed: per cycle, wall ms of the cycle (due instant to commands built: ``ReportCycle.run``)
 p50/p90/p99/max after ``--warmup`` cycles; cycles published/late; the state intake's cost
-per state (``FleetManager.report_state``); with ``--profile``, cProfile's cumulative time per
-cycle of the parts named in PARTS.
+per state (``FleetManager.report_state``); the garbage collector's time within the cycles
+(none with ``--gc node``, which pauses it as the node does); with ``--profile``,
+cProfile's cumulative time per cycle of the parts named in PARTS.
 """
 
 from __future__ import annotations
@@ -35,14 +36,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from agv_fleet_manager.control.factory import make_fleet_manager, planner_controller  # noqa: E402
-from agv_fleet_manager.control.messages import StateReport, TaskSpec  # noqa: E402
-from agv_fleet_manager.control.params import planner_config_from_params  # noqa: E402
-from agv_fleet_manager.control.report_cycle import (  # noqa: E402
-    ReportCycle,
+from agv_fleet_manager.control.collector import (  # noqa: E402
+    CollectorTime,
     collector_paused,
     freeze_long_lived,
 )
+from agv_fleet_manager.control.factory import make_fleet_manager, planner_controller  # noqa: E402
+from agv_fleet_manager.control.messages import StateReport, TaskSpec  # noqa: E402
+from agv_fleet_manager.control.params import planner_config_from_params  # noqa: E402
+from agv_fleet_manager.control.report_cycle import ReportCycle  # noqa: E402
 from agv_fleet_manager.core.cells import CellGraph  # noqa: E402
 from agv_fleet_manager.core.plant import load_plant  # noqa: E402
 from agv_fleet_manager.core.routes import RouteDatabase  # noqa: E402
@@ -113,6 +115,8 @@ class Bench:
                             dict.fromkeys(ids, a.rate_hz), 0.1, pp.safety_distance_m,
                             {x: plant.footprint(x) for x in ids}, 0.0, a.seed)
         self.report_s, self.reports = 0.0, 0
+        self.collector_s: list[float] = []  # per cycle: the collector's wall time in it
+        self.full_collections = 0
 
     def reports_until(self, t: float) -> None:
         while self.emu.next_due_s() <= t:
@@ -128,10 +132,12 @@ class Bench:
 
     def cycle(self, due: float, gc_as_node: bool = True):
         t0 = time.perf_counter()
-        with collector_paused() if gc_as_node else nullcontext():
+        with collector_paused() if gc_as_node else nullcontext(), CollectorTime() as col:
             res = self.rc.run(due, self.cfg, clock=lambda: due + time.perf_counter() - t0,
                               wait=False)
         took = time.perf_counter() - t0
+        self.collector_s.append(sum(col.s))  # (0 when paused)
+        self.full_collections += col.n[2]
         if res.commands:
             self.rc.handed_out(res, due + took)
         return res, took
@@ -171,7 +177,9 @@ def main(argv=None) -> int:
             commanded.append(len(res.commands))
         if k == a.warmup:
             b.report_s, b.reports = 0.0, 0
+            b.collector_s, b.full_collections = [], 0
     w = np.array(walls) * 1e3
+    col = np.array(b.collector_s) * 1e3
     out = {"agvs": a.agvs, "rate_hz": a.rate_hz, "solver": a.solver, "params": a.planner,
            "gc": a.gc,
            "cycles": len(walls), "published": published, "late": late,
@@ -179,13 +187,18 @@ def main(argv=None) -> int:
                q: round(float(np.percentile(w, p)), 1)
                for q, p in (("p50", 50), ("p90", 90), ("p99", 99), ("max", 100))},
            "report_us_per_state": round(1e6 * b.report_s / max(1, b.reports), 1),
-           "reports": b.reports}
+           "reports": b.reports,
+           "collector_ms_per_cycle": {q: round(float(np.percentile(col, p)), 1)
+                                      for q, p in (("p50", 50), ("max", 100))},
+           "full_collections": b.full_collections}
     print(f"{a.agvs} AGVs at {a.rate_hz} Hz, solver {a.solver}, params {a.planner}, gc {a.gc}: "
           f"{len(walls)} cycles, published {published}, late {late}, AGVs commanded "
           f"min {min(commanded)}")
     print(f"  cycle wall ms (due -> commands built): {out['cycle_ms']}")
     print(f"  state intake: {out['report_us_per_state']} us per state "
           f"({b.reports} states)")
+    print(f"  garbage collector within the cycles: ms per cycle {out['collector_ms_per_cycle']}"
+          f", full collections {b.full_collections} in {len(walls)} cycles")
     b.fm.shutdown()
     if prof is not None:
         st = pstats.Stats(prof)

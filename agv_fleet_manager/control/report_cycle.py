@@ -31,15 +31,14 @@ At the cycle's instant ``due`` (the timer's):
 
 from __future__ import annotations
 
-import gc
 import math
 import time
 from collections import deque
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 from .fleet import CycleDecision, FleetManager
+from .hazard import NEWER_S
 from .messages import EPS_T, CommandSpec, WaypointSpec, build_commands, command_cell_at
 from .params import PlannerNodeConfig
 from .regions import STANDING_MPS
@@ -57,34 +56,6 @@ STILL_CLOCK_SLICE_S = 0.05
 #: a solve is never given less than this (wall s); a plan that then comes too late is not
 #: handed out, and the AGVs keep their commands
 MIN_DEADLINE_S = 0.05
-#: a command stamped no later than the AGV's last one is stamped this much after it (s)
-NEWER_S = 1e-3
-
-
-@contextmanager
-def collector_paused() -> Iterator[None]:
-    """Python's cyclic garbage collector off for the block (on again after, if it was on).
-    A cycle for a thousand AGVs allocates millions of short-lived objects; the collections
-    they set off took 50-80 ms of each cycle and, every few cycles, a full one of 200-400
-    ms (measured in ``benchmarks/cycle_cost.py``). Reference counting frees almost all of
-    them meanwhile; what is left in reference cycles is collected after the block, outside
-    the latency that counts. Process-wide: the node's executor, held while a cycle runs
-    (.ros.executor), allocates little meanwhile."""
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was:
-            gc.enable()
-
-
-def freeze_long_lived() -> None:
-    """Move every object alive now (the plant, its cells, routes and the fleet's tables,
-    built at start) out of the collector's sight for good: later collections scan only
-    what came after (``gc.freeze``; the objects are still freed when unreferenced)."""
-    gc.collect()
-    gc.freeze()
 
 
 @dataclass

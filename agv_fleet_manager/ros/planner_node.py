@@ -41,10 +41,11 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 
+from ..control.collector import collector_paused, freeze_long_lived
 from ..control.factory import make_fleet_manager, planner_controller
 from ..control.messages import InputProblem, executed_working_rate
 from ..control.optimising import OptimisingController
-from ..control.report_cycle import ReportCycle, collector_paused, freeze_long_lived
+from ..control.report_cycle import ReportCycle
 from ..control.task_board import TaskEvent, TaskState, TransitionError
 from ..control.task_desk import TaskDesk
 from ..core.cells import CellGraph
@@ -373,7 +374,7 @@ class PlannerNode(Node):
 
     def _run_cycle(self, t: float) -> None:
         try:
-            with collector_paused():  # (its collections came to hundreds of ms a cycle)
+            with collector_paused():  # (its collections: up to ~200 ms in a 1000-AGV cycle)
                 self._plan_and_publish(t)
         finally:
             if self._gate is not None:
