@@ -119,6 +119,19 @@ def soak(results: Path) -> list[str]:
         if t.get(key):
             L.append(f"\n- runs with {what} (`--replay` them): "
                      + ", ".join(str(x) for x in t[key]))
+    cb = t.get("commands_behind")
+    if cb:
+        def part(k, cls):
+            v = cb[k][cls]
+            return f"{v['holds']} holds of {v['count']} commands, up to {v['max_m']} m"
+        L.append("\n- commands behind the AGV (issue 15 item 2): behind its last report "
+                 f"under command {part('behind_reported', 'under_command')}; fault-driven "
+                 f"{part('behind_reported', 'fault_driven')}. Behind its true pose: under "
+                 f"command {part('backward', 'under_command')}; fault-driven "
+                 f"{part('backward', 'fault_driven')}")
+        if t.get("seeds_with_holds_behind_reported_under_command"):
+            L.append("- runs with holds behind the last report under command: " + ", ".join(
+                str(x) for x in t["seeds_with_holds_behind_reported_under_command"]))
     if meta.get("notes"):
         L += [""] + [f"- {n}" for n in meta["notes"]]
     L += ["", f"- command: `{d.get('command', '.venv/bin/python benchmarks/soak.py')}`"

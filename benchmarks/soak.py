@@ -371,6 +371,11 @@ class Run:
                             self.spec["jitter"], pp.safety_distance_m,
                             {a: w.plant.footprint(a) for a in self.ids}, 0.0, seed)
         self._meters: dict[tuple, PlaneMeter] = {}
+        # commands behind the AGV (issue 15 item 2), classed when they arrive (_on_behind)
+        self.behind = {k: {cls: {"count": 0, "holds": 0, "max_m": 0.0, "worst": None}
+                           for cls in ("under_command", "fault_driven")}
+                       for k in ("backward", "behind_reported")}
+        self.emu.metrics.on_behind = self._on_behind
         self._events: list = []  # (t, seq, what, agv, data)
         self._seq = 0
         self.excused: dict[str, float] = {}  # AGV -> until (s): under a motion/identity fault
@@ -589,6 +594,20 @@ class Run:
             elif why:
                 self.refusals[_kind_of(why)] += 1
 
+    def _on_behind(self, kind: str, agv: str, now: float, behind_m: float, hold: bool) -> None:
+        """A command put ``agv`` behind where it is (``backward``) or last said it was
+        (``behind_reported``): under command unless the AGV is under a fault of its own,
+        any kind (a delayed or dropped report is one the planner never had), or within
+        GRACE_S after one."""
+        cls = ("fault_driven" if self.faulty.get(agv, -math.inf) + GRACE_S >= now
+               else "under_command")
+        r = self.behind[kind][cls]
+        r["count"] += 1
+        r["holds"] += hold
+        if behind_m > r["max_m"]:
+            r["max_m"] = round(behind_m, 3)
+            r["worst"] = {"agv": agv, "t_s": round(now, 2), "hold": hold}
+
     def _is_excused(self, key: str, now: float) -> bool:
         return "#" in key or self.excused.get(key, -math.inf) >= now
 
@@ -796,6 +815,7 @@ class Run:
             "distance_m": round(sum(self.distance_m.values()), 1),
             "emulator": {"states": rep["states"], "backward": rep["backward"]["count"],
                          "behind_reported": rep["behind_reported"]["count"],
+                         "behind": self.behind,
                          "teleport": rep["teleport"]},
             "cycle_wall_ms": {"p50": round(float(np.percentile(ms, 50)), 2),
                               "p99": round(float(np.percentile(ms, 99)), 2),
@@ -818,6 +838,19 @@ def totals(runs: list[dict]) -> dict:
                     ("collision_samples", "breach_samples", "collision_episodes",
                      "breach_episodes")} for cls in ("under_command", "fault_driven")}
     fb, faults = Counter(), Counter()
+    behind = {k: {cls: {"count": 0, "holds": 0, "max_m": 0.0} for cls in
+                  ("under_command", "fault_driven")} for k in ("backward", "behind_reported")}
+    behind_seeds = []
+    for r in runs:
+        for k, by in r["emulator"].get("behind", {}).items():
+            for cls, v in by.items():
+                t = behind[k][cls]
+                t["count"] += v["count"]
+                t["holds"] += v["holds"]
+                t["max_m"] = max(t["max_m"], v["max_m"])
+        u = r["emulator"].get("behind", {}).get("behind_reported", {}).get("under_command")
+        if u and u["holds"]:
+            behind_seeds.append(r["seed"])
     for r in runs:
         fb.update(r["fallbacks"])
         faults.update(f["kind"] for f in r["faults"])
@@ -849,6 +882,8 @@ def totals(runs: list[dict]) -> dict:
         "seeds_with_unresolved_deadlocks": [r["seed"] for r in runs
                                             if r["unresolved_deadlocks"]],
         "seeds_with_crashes": [r["seed"] for r in runs if r["crash"] is not None],
+        "commands_behind": behind,
+        "seeds_with_holds_behind_reported_under_command": behind_seeds,
         "distance_km": round(sum(r["distance_m"] for r in runs) / 1e3, 1),
         "by_solver": dict(Counter(r["solver"] for r in runs)),
         "by_plant": dict(Counter(r["plant_kind"] + ":" + r["tasks"] for r in runs)),
@@ -941,6 +976,15 @@ def _write(a, args, mode: dict, runs: list[dict], wall: float) -> dict:
                "separation_breach": "two true centres closer than the safety distance",
                "under_command": f"neither body under a motion or identity fault nor within "
                                 f"{GRACE_S:g} s after one (the planner's responsibility)",
+               "commands_behind": "commands whose position at their receipt lies behind the "
+                                  "AGV along its heading (more than 1 cm, within 0.3 m of "
+                                  "its line): 'backward' behind its true pose, "
+                                  "'behind_reported' behind the last pose it sent; "
+                                  "'holds' of them hold commands (issue 15 item 2 asks "
+                                  "for holds at or ahead of the last report; a moving "
+                                  "command behind it is a turn back on a two-way lane); "
+                                  f"under command: the AGV under no fault of its own, of "
+                                  f"any kind, nor within {GRACE_S:g} s after one",
                "stall": f"an AGV with a task, still (< {STILL_M} m) for {STALL_S:g} s with "
                         "no fault of its own on or cleared in that time",
                "unresolved_deadlock": f"a stall still going at the end of a run (no fault "

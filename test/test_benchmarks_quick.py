@@ -125,6 +125,14 @@ def test_soak_smallest_run_shape_and_no_collision_under_command(tmp_path):
     assert r["commands"] > r["cycles"] and r["reports"] > r["agvs"] * r["duration_s"] * 0.1
     assert r["faults_injected"] == len([f for f in r["faults"] if f["kind"] != "recovery"
                                         and "skipped" not in str(f.get("done"))])
+    behind = r["emulator"]["behind"]  # every command behind the AGV, classed
+    for k in ("backward", "behind_reported"):
+        assert sum(v["count"] for v in behind[k].values()) == r["emulator"][k]
+        for v in behind[k].values():
+            assert v["holds"] <= v["count"] and (v["count"] > 0) == (v["max_m"] > 0)
+    assert tot["commands_behind"]["backward"] == {
+        cls: {key: v[key] for key in ("count", "holds", "max_m")}
+        for cls, v in behind["backward"].items()}
     for cls in ("under_command", "fault_driven"):
         assert set(r["safety"][cls]) >= {"collision_episodes", "breach_episodes",
                                          "collision_samples", "breach_samples"}

@@ -126,6 +126,8 @@ def test_a_hold_behind_the_agv_is_counted_where_it_is_asked():
     from agv_fleet_manager.control.messages import CommandSpec, WaypointSpec
 
     cells, emu = _emulator()
+    seen = []
+    emu.metrics.on_behind = lambda *a: seen.append(a)  # a host's classing (the soak's)
     u = emu.units["agv01"]
     c0 = u.vehicle.cell
     c1 = next(b for a, b in sorted(cells.directed_moves) if a == c0)
@@ -137,6 +139,9 @@ def test_a_hold_behind_the_agv_is_counted_where_it_is_asked():
     emu.on_command("agv01", hold, 0.6)
     b = emu.metrics.report(0.6)["backward"]
     assert b["count"] == 1 and b["max_m"] == pytest.approx(0.3, abs=1e-6), b
+    kinds = [(k, agv, t, hold) for k, agv, t, _m, hold in seen]
+    assert ("backward", "agv01", 0.6, True) in kinds, seen
+    assert all(m > 0.01 for *_, m, _h in seen)
 
 
 def test_due_to_command_pairs_each_cycles_due_instant_with_its_commands_dds_receipt():

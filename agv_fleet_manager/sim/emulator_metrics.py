@@ -96,6 +96,10 @@ class Metrics:
         self.statuses: list[tuple] = []
         self.backward = {"count": 0, "max_m": 0.0, "holds": 0, "worst": None}
         self.behind_reported = {"count": 0, "max_m": 0.0, "holds": 0, "worst": None}
+        #: called as ``on_behind(kind, agv, now_s, behind_m, hold)`` for each command counted
+        #: in ``backward`` or ``behind_reported`` (kind): a host that knows more (the soak:
+        #: was that AGV under a fault?) classes them
+        self.on_behind = None
         self._last_sent: dict[str, tuple[float, float, float]] = {}
         self.teleport = {"count": 0, "back_count": 0, "max_back_m": 0.0, "max_fwd_m": 0.0}
         self.checks = self.near = self.contacts = 0
@@ -135,13 +139,14 @@ class Metrics:
         xy = command_xy(cmd, now_s)
         if xy is None:
             return
-        self._behind(self.backward, agv, cmd, now_s, xy, pose)
+        self._behind("backward", agv, cmd, now_s, xy, pose)
         if agv in self._last_sent:
-            self._behind(self.behind_reported, agv, cmd, now_s, xy, self._last_sent[agv])
+            self._behind("behind_reported", agv, cmd, now_s, xy, self._last_sent[agv])
 
-    @staticmethod
-    def _behind(rec: dict, agv: str, cmd: CommandSpec, now_s: float, xy, pose) -> None:
-        """Count ``cmd`` in ``rec`` when ``xy`` lies behind ``pose`` (x, y, yaw) on its lane."""
+    def _behind(self, kind: str, agv: str, cmd: CommandSpec, now_s: float, xy, pose) -> None:
+        """Count ``cmd`` in record ``kind`` when ``xy`` lies behind ``pose`` (x, y, yaw) on
+        its lane."""
+        rec = getattr(self, kind)
         x, y, yaw = pose
         dx, dy = xy[0] - x, xy[1] - y
         behind = -(dx * math.cos(yaw) + dy * math.sin(yaw))
@@ -154,6 +159,8 @@ class Metrics:
                 rec["worst"] = {"agv": agv, "plan_id": cmd.plan_id, "t": round(now_s, 3),
                                 "hold": cmd.hold, "from_xy": [round(x, 3), round(y, 3)],
                                 "commanded_xy": [round(xy[0], 3), round(xy[1], 3)]}
+            if self.on_behind is not None:
+                self.on_behind(kind, agv, now_s, behind, bool(cmd.hold))
 
     def moved_on_command(self, agv: str, before, after) -> None:
         """How the vehicle model's position changed on taking a command (no time passed)."""
