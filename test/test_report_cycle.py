@@ -10,6 +10,7 @@ from __future__ import annotations
 import itertools
 import math
 import random
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -296,30 +297,67 @@ def test_a_hold_of_an_agv_standing_past_its_cells_centre_is_where_it_reports(pap
                                                                               paper_cells):
     """Issue 15 item 2: a hold is never behind the AGV's reported position. An AGV that
     stopped 3 cm past its cell's centre (it ignores its commands, or broke down) and says
-    it stands is held where it reports; one that reports moving is held at the centre (it
-    is past its report by now)."""
+    it stands is held where it reports; so is one that reports moving on, past the centre
+    along its heading (ahead of its schedule); one that reports moving towards the centre
+    is held at the centre (ahead of its report)."""
     cfg, fm, rc, agvs = _setup(paper_plant, paper_cells, require_all_agvs=False)
     ids = list(agvs)
-    standing, moving = ids[0], ids[1]
+    standing, moving, towards = ids[:3]
     t = 0.0
     reported = {}
+    east = (0.0, 0.0, 0.0, 1.0)  # heading +x
+    west = (0.0, 0.0, 1.0, 0.0)  # heading -x
     for a in ids:
         x, y = paper_cells.xy[agvs[a].cell]
-        if a in (standing, moving):
-            x += 0.03
-        speed = 0.5 if a == moving else 0.0
+        x += 0.03 if a in (standing, moving, towards) else 0.0
+        speed = 0.5 if a in (moving, towards) else 0.0
         reported[a] = (float(x), float(y))
-        assert fm.report_state(StateReport(a, t, float(x), float(y), speed), now_s=t) is None
-    # both are held: without a task an AGV stands where it is
-    for a in (standing, moving):
+        assert fm.report_state(StateReport(a, t, float(x), float(y), speed,
+                                           quaternion=west if a == towards else east),
+                               now_s=t) is None
+    for a in (standing, moving, towards):  # all held: without a task an AGV stands
         fm.tracker.tracks[a].path = None
         fm.tracker.tracks[a].task = None
     res = rc.run(t, cfg, clock=lambda: t, wait=False)
     by = {c.agv_id: c for c in res.commands}
-    assert by[standing].hold and by[moving].hold
-    assert {(w.x, w.y) for w in by[standing].waypoints} == {reported[standing]}
-    centre = tuple(float(v) for v in paper_cells.xy[by[moving].waypoints[0].cell])
-    assert {(w.x, w.y) for w in by[moving].waypoints} == {centre}
+    assert all(by[a].hold for a in (standing, moving, towards))
+    for a in (standing, moving):
+        assert {(w.x, w.y) for w in by[a].waypoints} == {reported[a]}, a
+    centre = tuple(float(v) for v in paper_cells.xy[by[towards].waypoints[0].cell])
+    assert {(w.x, w.y) for w in by[towards].waypoints} == {centre} != {reported[towards]}
+
+
+def test_a_hold_behind_the_newest_report_moves_there_only_within_a_cell(paper_plant,
+                                                                        paper_cells):
+    """The guard itself: a hold behind the newest report along its heading moves to it (and
+    into the cell nearest to it); one ahead of it, or behind a report more than a cell away
+    (another vehicle's under a shared id, a jump), stays; moving commands are left alone."""
+    from agv_fleet_manager.control.messages import CommandSpec, WaypointSpec
+
+    cfg, fm, rc, agvs = _setup(paper_plant, paper_cells, require_all_agvs=False)
+    a = next(iter(agvs))
+    c0 = agvs[a].cell
+    c1 = next(b for u, b in sorted(paper_cells.directed_moves) if u == c0)
+    (x0, y0), (x1, y1) = paper_cells.xy[c0], paper_cells.xy[c1]
+    L = math.hypot(x1 - x0, y1 - y0)
+    yaw = math.atan2(y1 - y0, x1 - x0)  # heading from c0 to c1
+    hold = CommandSpec(a, 1, 0.0, (WaypointSpec(0.0, float(x0), float(y0), c0),
+                                   WaypointSpec(1.0, float(x0), float(y0), c0)), 3.0, True)
+    go = replace(hold, hold=False)
+    tr = fm.tracker.tracks[a]
+    for f, moved in ((0.7, True), (0.2, True), (-0.2, False), (0.005, False)):
+        px, py = x0 + f * (x1 - x0), y0 + f * (y1 - y0)
+        tr.pose_xy, tr.pose_yaw = (float(px), float(py), 0.0), yaw
+        out_hold, out_go = rc._holds_not_behind([hold, go])
+        assert out_go == go
+        if moved:
+            assert {(w.x, w.y) for w in out_hold.waypoints} == {(float(px), float(py))}, f
+            assert {w.cell for w in out_hold.waypoints} == {c1 if f > 0.5 else c0}, f
+        else:
+            assert out_hold == hold, f
+    far = 1.05 * cfg.planning.cell_length_m / L
+    tr.pose_xy = (float(x0 + far * (x1 - x0)), float(y0 + far * (y1 - y0)), 0.0)
+    assert rc._holds_not_behind([hold]) == [hold]
 
 
 def test_the_instant_is_never_nearer_than_recent_cycles_took_plus_the_delivery_margin(

@@ -30,6 +30,12 @@ class StateReport:
     task_id: str = ""
 
 
+def yaw_of(q: tuple[float, float, float, float]) -> float:
+    """The heading (rad, about z) of an orientation quaternion (x, y, z, w)."""
+    x, y, z, w = q
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
 @dataclass(frozen=True)
 class TaskSpec:
     """A Task: visit ``stations`` in order (``loop``: forever), or follow route ``route``."""

@@ -53,6 +53,9 @@ LEAD_WINDOW = 10
 #: while the clock stands still (lockstep), the state wait goes on in slices of this (wall
 #: s), each ending with a look at the clock
 STILL_CLOCK_SLICE_S = 0.05
+#: a hold this far (m) or more behind its AGV's newest report is moved to it
+#: (:meth:`ReportCycle._holds_not_behind`)
+HOLD_BEHIND_M = 0.01
 #: a solve is never given less than this (wall s); a plan that then comes too late is not
 #: handed out, and the AGVs keep their commands
 MIN_DEADLINE_S = 0.05
@@ -201,7 +204,8 @@ class ReportCycle:
             cmds = [c for c in cmds if not m.is_ghost(c.agv_id)]
             if ahead:
                 cmds = self._with_prefix(cmds, now, t, planning.dt_s)
-            cmds = self._newer_than_sent(self._starts_where_reported(cmds))
+            cmds = self._newer_than_sent(self._holds_not_behind(
+                self._starts_where_reported(cmds)))
             m.hand_out(out.plan, cmds)
         res.commands = cmds
         return res
@@ -230,7 +234,8 @@ class ReportCycle:
         cell (all of them, for a hold) are there. An AGV that stopped off the centre (it
         ignores its commands, broke down mid-move, or was held where it was: .hazard) is
         never told a place behind where it says it is (issue 15 item 2). A moving one keeps
-        the centre: it is past its report by now."""
+        the centre here: it is past its report by now, unless it was ahead of its schedule
+        (:meth:`_holds_not_behind` then moves its hold to the report)."""
         out = []
         cells = self.manager.cells
         with self.manager.tracker.lock:
@@ -254,6 +259,36 @@ class ReportCycle:
                                 break
                             wps[k] = replace(w, x=x, y=y)
                         c = replace(c, waypoints=tuple(wps))
+                out.append(c)
+        return out
+
+    def _holds_not_behind(self, cmds: list[CommandSpec]) -> list[CommandSpec]:
+        """A hold whose place lies behind its AGV's newest report, along the heading it
+        reported, within a cell of it, is at that report instead (issue 15 item 2: a hold
+        is at or ahead of the last reported position). It happens where the plan's cell is
+        behind the vehicle: one ahead of its schedule and past the centre of the cell it is
+        predicted in, or one whose reports were refused for a while (a duplicate id, a bad
+        state) and that drove on meanwhile. Held where it last said it was, it stops there
+        (or, if it still moves, a little beyond), never back; a report farther than a cell
+        away (another vehicle's under a duplicate id, a jump) is not taken."""
+        out = []
+        cells = self.manager.cells
+        reach = self.manager.config.cell_length_m
+        with self.manager.tracker.lock:
+            tracks = self.manager.tracker.tracks
+            for c in cmds:
+                tr = tracks.get(c.agv_id)
+                pose = tr.pose_xy if tr is not None else None
+                if (c.hold and c.waypoints and pose is not None
+                        and math.isfinite(tr.pose_yaw)):
+                    x, y = float(pose[0]), float(pose[1])
+                    u = (math.cos(tr.pose_yaw), math.sin(tr.pose_yaw))
+                    if any(math.hypot(w.x - x, w.y - y) <= reach
+                           and (x - w.x) * u[0] + (y - w.y) * u[1] > HOLD_BEHIND_M
+                           for w in c.waypoints):
+                        cell = cells.nearest_cell(x, y, c.waypoints[0].cell)[0]
+                        c = replace(c, waypoints=tuple(replace(w, x=x, y=y, cell=int(cell))
+                                                       for w in c.waypoints))
                 out.append(c)
         return out
 

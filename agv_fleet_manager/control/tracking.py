@@ -28,6 +28,7 @@ from .messages import (
     TaskSpec,
     check_state_report,
     command_cell_at,
+    yaw_of,
 )
 from .regions import STANDING_MPS, straddled, trail, uncontrolled_region
 from .report_checks import FUTURE_TOLERANCE_S, check_stamp, judge_compliance, judge_duplicate
@@ -248,6 +249,7 @@ class FleetTracker:
             )
         if r.stamp_s < tr.stamp_s - EPS_T:
             return None  # out of order (best-effort, several writers): keep the newer one
+        tr.pose_yaw = yaw_of(r.quaternion)  # (pose_xy: judge_duplicate sets it)
         dup = judge_duplicate(tr, r, c, self.config)
         if dup is not None:
             return dup

@@ -50,6 +50,7 @@ class Vehicle:
     working: bool = False  # its newest report says STATUS_WORKING (a pick or drop going on)
     pose_xy: tuple[float, float, float] | None = None  # the last in-order report: x, y, stamp
     pose_speed_mps: float = math.nan  # and the speed it reported
+    pose_yaw: float = math.nan  # and its heading (rad; from the report's orientation)
     # -- duplicate id (reports that jump impossibly; see report_checks.judge_duplicate)
     jumps: list = field(default_factory=list)  # stamps of impossible jumps in the window
     jump_cells: set = field(default_factory=set)  # cells the jumping reports came from
