@@ -358,6 +358,25 @@ def test_a_hold_behind_the_newest_report_moves_there_only_within_a_cell(paper_pl
     far = 1.05 * cfg.planning.cell_length_m / L
     tr.pose_xy = (float(x0 + far * (x1 - x0)), float(y0 + far * (y1 - y0)), 0.0)
     assert rc._holds_not_behind([hold]) == [hold]
+    # ahead, but off the lane sideways by more than a waypoint may be from its cell's
+    # centre (an AGV would refuse the command): stays. (A cell with no other cell's centre
+    # within half a cell of such a place beside it.)
+    side = 0.7 * cfg.planning.cell_length_m
+    for u, b in sorted(paper_cells.directed_moves):
+        (ux, uy), (bx, by) = paper_cells.xy[u], paper_cells.xy[b]
+        h = math.atan2(by - uy, bx - ux)
+        px = ux + 0.05 * math.cos(h) - side * math.sin(h)
+        py = uy + 0.05 * math.sin(h) + side * math.cos(h)
+        if paper_cells.nearest_cell(px, py)[1] > 0.5 * paper_cells.cell_length_m:
+            break
+    else:
+        pytest.fail("no cell with room beside it on the paper plant")
+    there = replace(hold, waypoints=tuple(replace(w, x=float(ux), y=float(uy), cell=u)
+                                          for w in hold.waypoints))
+    tr.pose_xy, tr.pose_yaw = (float(px), float(py), 0.0), h
+    assert rc._holds_not_behind([there]) == [there]
+    tr.pose_xy = (float(ux + 0.05 * math.cos(h)), float(uy + 0.05 * math.sin(h)), 0.0)
+    assert rc._holds_not_behind([there]) != [there]  # on the lane: moved
 
 
 def test_the_instant_is_never_nearer_than_recent_cycles_took_plus_the_delivery_margin(

@@ -30,6 +30,11 @@ class StateReport:
     task_id: str = ""
 
 
+#: a waypoint's position lies within this share of a cell's length of its cell's centre
+#: (TimedWaypoint.msg: "position (in cell)"; an AGV refuses a command that breaks it)
+IN_CELL_SHARE = 0.5
+
+
 def yaw_of(q: tuple[float, float, float, float]) -> float:
     """The heading (rad, about z) of an orientation quaternion (x, y, z, w)."""
     x, y, z, w = q

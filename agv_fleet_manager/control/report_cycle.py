@@ -39,7 +39,14 @@ from dataclasses import dataclass, field, replace
 
 from .fleet import CycleDecision, FleetManager
 from .hazard import NEWER_S
-from .messages import EPS_T, CommandSpec, WaypointSpec, build_commands, command_cell_at
+from .messages import (
+    EPS_T,
+    IN_CELL_SHARE,
+    CommandSpec,
+    WaypointSpec,
+    build_commands,
+    command_cell_at,
+)
 from .params import PlannerNodeConfig
 from .regions import STANDING_MPS
 
@@ -270,7 +277,8 @@ class ReportCycle:
         predicted in, or one whose reports were refused for a while (a duplicate id, a bad
         state) and that drove on meanwhile. Held where it last said it was, it stops there
         (or, if it still moves, a little beyond), never back; a report farther than a cell
-        away (another vehicle's under a duplicate id, a jump) is not taken."""
+        away (another vehicle's under a duplicate id, a jump), or not in a cell (off its
+        lane: a waypoint's position is in its cell, TimedWaypoint.msg), is not taken."""
         out = []
         cells = self.manager.cells
         reach = self.manager.config.cell_length_m
@@ -286,7 +294,10 @@ class ReportCycle:
                     if any(math.hypot(w.x - x, w.y - y) <= reach
                            and (x - w.x) * u[0] + (y - w.y) * u[1] > HOLD_BEHIND_M
                            for w in c.waypoints):
-                        cell = cells.nearest_cell(x, y, c.waypoints[0].cell)[0]
+                        cell, off = cells.nearest_cell(x, y, c.waypoints[0].cell)
+                        if off > IN_CELL_SHARE * cells.cell_length_m:
+                            out.append(c)  # off its lane: no place in a cell to hold at
+                            continue
                         c = replace(c, waypoints=tuple(replace(w, x=x, y=y, cell=int(cell))
                                                        for w in c.waypoints))
                 out.append(c)

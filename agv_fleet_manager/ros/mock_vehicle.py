@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 from ..control.messages import (
     EPS_T,
+    IN_CELL_SHARE,
     STATUS_ERROR,
     STATUS_HOLDING,
     STATUS_IDLE,
@@ -28,9 +29,6 @@ from ..control.messages import (
     WaypointSpec,
 )
 from ..core.cells import CellGraph, CellId
-
-#: a waypoint's position may lie this share of a cell's length from the cell's centre
-IN_CELL_SHARE = 0.5
 
 
 @dataclass(frozen=True)
