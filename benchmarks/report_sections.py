@@ -123,9 +123,11 @@ def soak(results: Path) -> list[str]:
     if cb:
         def part(k, cls):
             v = cb[k][cls]
-            return f"{v['holds']} holds of {v['count']} commands, up to {v['max_m']} m"
-        L.append("\n- commands behind the AGV (issue 15 item 2): behind its last report "
-                 f"under command {part('behind_reported', 'under_command')}; fault-driven "
+            return (f"{v['count']} commands ({v['holds']} of them holds), the farthest "
+                    f"{v['max_m']} m behind")
+        L.append("\n- commands behind the AGV (issue 15 item 2; of "
+                 f"{t.get('commands')} commands): behind its last report under command "
+                 f"{part('behind_reported', 'under_command')}; fault-driven "
                  f"{part('behind_reported', 'fault_driven')}. Behind its true pose: under "
                  f"command {part('backward', 'under_command')}; fault-driven "
                  f"{part('backward', 'fault_driven')}")
