@@ -28,7 +28,10 @@ or ``--warmup`` s) the emulators' counters are reset and the run is measured for
   built from (by its stamp in the status) to that cycle's command (``used_state``), every
   state to the next command (``every_state``), the command's stamp (the last time step
   before it was sent) to its receipt (``instant``), DDS receipt to the
-  callback in the emulator (``dds_cb``);
+  callback in the emulator (``dds_cb``), the instant a cycle's plan is for (its status) to
+  the AGV taking that cycle's command (``after_instant``; above 0 the AGV took the plan
+  after its instant, when the AGVs that took it in time already drive it: for a while the
+  fleet drives a mix of two plans), and how many commands were taken so;
 * the planner's CPU s (its process tree, ``/proc``) and RSS, the emulators' CPU s, the
   kernel's UDP receive-buffer drops during the window (the whole machine's);
 * safety of the true bodies: each emulator's own check (its AGVs against each other, 1 Hz)
@@ -177,11 +180,14 @@ def show(r: dict) -> None:
           f"{c['commanded_min']}..{c['commanded_max']} of {r['agvs']} AGVs")
     print(f"  commands per AGV per cycle: {r['commands_per_agv_per_cycle']:.3f} "
           f"({r['commands']} commands); AGVs never commanded: {r['never_commanded']}")
-    for k in ("due", "used_state", "every_state", "instant", "dds_cb"):
+    for k in ("due", "used_state", "every_state", "instant", "dds_cb", "after_instant"):
         v = lat[k]
         print(f"  latency {k:>11}: " + (f"n {v['n']}, p50 {v['p50']}, p90 {v['p90']}, "
                                         f"p99 {v['p99']}, max {v['max']} ms" if v["n"]
                                         else "no samples"))
+    ta = r.get("taken_after_instant") or {}
+    print(f"  commands taken after their plan's instant (after_instant > 0): "
+          f"{ta.get('commands')} of {ta.get('of')}")
     tl = r.get("timer_late_ms") or {}
     print(f"  cycle timer callback late (counted in due): p50 {tl.get('p50')}, p99 "
           f"{tl.get('p99')}, max {tl.get('max')} ms")

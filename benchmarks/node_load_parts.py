@@ -279,7 +279,7 @@ def merge(reports: list[dict], statuses: list[dict], n: int) -> dict:
     reached = [per_cycle.get(c, [0, 0])[0] for c in pub]
     names = {"used_state": "used_state_to_command", "every_state": "state_to_next_command",
              "instant": "instant_to_command", "dds_cb": "dds_to_callback",
-             "due": "due_to_command"}
+             "due": "due_to_command", "after_instant": "plan_instant_to_command"}
     cmds = sum(per_agv.values())
     return {
         "cycles": {"seen": len(statuses), "published": len(pub), "late": len(late),
@@ -290,6 +290,8 @@ def merge(reports: list[dict], statuses: list[dict], n: int) -> dict:
         "commands": cmds, "commands_per_agv_per_cycle": cmds / max(1, n * len(statuses)),
         "never_commanded": sum(v == 0 for v in per_agv.values()),
         "latency_ms": {k: percentiles_ms(lat[v]) for k, v in names.items()},
+        "taken_after_instant": {"commands": sum(x > 0 for x in lat["plan_instant_to_command"]),
+                                "of": len(lat["plan_instant_to_command"])},
         "status_delay_ms": percentiles_ms([s["recv"] - s["instant"] for s in statuses]),
         "solve_ms": percentiles_ms([s["solve_time_s"] for s in statuses]),
         "refused": refused, "near_misses": near, "violations": violations[:10],

@@ -168,6 +168,32 @@ def test_due_to_command_pairs_each_cycles_due_instant_with_its_commands_dds_rece
     assert sorted(lat) == pytest.approx([0.15, 0.35])  # cycle 2 has no due instant
 
 
+def test_plan_instant_to_command_pairs_each_cycles_instant_with_its_commands_takes():
+    """How long after the instant its plan is for (the cycle's status) an AGV took a
+    cycle's command: above 0, it drove its old command meanwhile while others drove the new
+    one. A status pairs the cycles before it (their commands have surely arrived); the
+    report pairs every cycle."""
+    from agv_fleet_manager.control.messages import CommandSpec, WaypointSpec
+
+    cells, emu = _emulator()
+    m = emu.metrics
+    m.reset(0.0)
+
+    def cmd(agv, plan_id, t):
+        c = emu.units[agv].vehicle.cell
+        return CommandSpec(agv, plan_id, t, (WaypointSpec(t, *map(float, cells.xy[c]), c),),
+                           3.0, True)
+
+    m.command("agv01", cmd("agv01", 1, 10.0), 10.30, (0.0, 0.0, 0.0))
+    m.command("agv02", cmd("agv02", 1, 10.0), 11.20, (0.0, 0.0, 0.0))
+    m.status(1, "sa", 11.0, [], [], [], 10.5)  # cycle 1's plan is for 11.0
+    m.command("agv01", cmd("agv01", 2, 13.0), 13.50, (0.0, 0.0, 0.0))
+    m.status(2, "sa", 14.0, [], [], [], 13.6)
+    assert sorted(m.lat["plan_instant_to_command"]) == pytest.approx([-0.7, 0.2])  # cycle 1
+    lat = m.report(20.0, samples=True)["latency_samples_s"]["plan_instant_to_command"]
+    assert sorted(lat) == pytest.approx([-0.7, -0.5, 0.2])  # the report pairs them all
+
+
 def test_the_distance_the_true_bodies_drove_is_summed_over_the_checks():
     import numpy as np
 

@@ -11,7 +11,10 @@
   cycle's timer fired and its states were taken, from the planner's ``/diagnostics``
   ``cycle_due_s``, to that cycle's command's DDS receipt at the AGV: the planner's
   reaction time, processing and delivery together, not the emulator's own callback
-  queue), ``dds_to_callback`` (DDS receipt to the callback).
+  queue), ``dds_to_callback`` (DDS receipt to the callback),
+  ``plan_instant_to_command`` (the instant a cycle's plan is for, from its status, to that
+  cycle's command taken by the AGV: above 0, the AGV took the plan after its instant, while
+  others may already have driven it).
 * Commands that put an AGV behind: ``backward`` (the command's position at its receipt lies
   behind where the AGV truly is, along its heading), ``behind_reported`` (behind the last
   pose it sent: issue 15 item 2 asks for holds at or ahead of it) and ``teleport`` (how far
@@ -73,6 +76,10 @@ class Metrics:
         self.agv_ids = list(agv_ids)
         self.safety_m = float(safety_distance_m)
         self._meter: tuple[tuple, PlaneMeter] | None = None
+        #: called as ``on_behind(kind, agv, now_s, behind_m, hold)`` for each command counted
+        #: in ``backward`` or ``behind_reported`` (kind): a host that knows more (the soak:
+        #: was that AGV under a fault?) classes them (kept through :meth:`reset`)
+        self.on_behind = None
         self.reset(start_s)
 
     def reset(self, now_s: float) -> None:
@@ -86,20 +93,17 @@ class Metrics:
         self.per_cycle: dict[int, list[int]] = defaultdict(lambda: [0, 0])  # [AGVs, holds]
         self.lat = {k: array("d") for k in ("used_state_to_command", "state_to_next_command",
                                             "instant_to_command", "dds_to_callback",
-                                            "due_to_command")}
+                                            "due_to_command", "plan_instant_to_command")}
         self._unanswered: dict[str, array] = defaultdict(lambda: array("d"))
         self._sends: dict[str, dict[int, float]] = defaultdict(dict)  # stamp us -> send s
         self._recv: dict[str, dict[int, float]] = defaultdict(dict)  # plan id -> receipt s
         self._dds: dict[str, dict[int, float]] = defaultdict(dict)  # plan id -> DDS receipt s
         self._inputs: dict[int, tuple] = {}  # cycle -> (agvs, stamps) from the status
         self._due: dict[int, float] = {}  # cycle -> its due instant (planner diagnostics)
+        self._instant: dict[int, float] = {}  # cycle -> its plan's instant (its status)
         self.statuses: list[tuple] = []
         self.backward = {"count": 0, "max_m": 0.0, "holds": 0, "worst": None}
         self.behind_reported = {"count": 0, "max_m": 0.0, "holds": 0, "worst": None}
-        #: called as ``on_behind(kind, agv, now_s, behind_m, hold)`` for each command counted
-        #: in ``backward`` or ``behind_reported`` (kind): a host that knows more (the soak:
-        #: was that AGV under a fault?) classes them
-        self.on_behind = None
         self._last_sent: dict[str, tuple[float, float, float]] = {}
         self.teleport = {"count": 0, "back_count": 0, "max_back_m": 0.0, "max_fwd_m": 0.0}
         self.checks = self.near = self.contacts = 0
@@ -191,6 +195,7 @@ class Metrics:
                               round(recv_s - instant_s, 3)))
         if cycle > 0:
             self._inputs[int(cycle)] = (list(agvs), list(stamps))
+            self._instant[int(cycle)] = float(instant_s)
         self._match(before_cycle=int(cycle))
         cutoff = recv_s - 60.0
         for a in list(self._sends):
@@ -216,6 +221,13 @@ class Metrics:
                 recv = self._recv.get(a, {}).get(cyc)
                 if sent is not None and recv is not None:
                     self.lat["used_state_to_command"].append(recv - sent)
+        for cyc in sorted(self._instant):
+            if before_cycle is not None and cyc >= before_cycle:
+                break
+            t = self._instant.pop(cyc)
+            for d in self._recv.values():
+                if cyc in d:
+                    self.lat["plan_instant_to_command"].append(d[cyc] - t)
         for cyc in sorted(self._due):
             if before_cycle is not None and cyc >= before_cycle:
                 break
