@@ -144,20 +144,26 @@ def test_a_hold_behind_the_agv_is_counted_where_it_is_asked():
     assert all(m > 0.01 for *_, m, _h in seen)
 
 
+def _hold_here(emu, agv, plan_id, t):
+    """A hold command for ``agv`` at its cell, stamped ``t``."""
+    from agv_fleet_manager.control.messages import CommandSpec, WaypointSpec
+
+    c = emu.units[agv].vehicle.cell
+    return CommandSpec(agv, plan_id, t, (WaypointSpec(t, *map(float, emu.cells.xy[c]), c),),
+                       3.0, True)
+
+
 def test_due_to_command_pairs_each_cycles_due_instant_with_its_commands_dds_receipt():
     """The planner's reaction time: from the instant a cycle's timer fired (its diagnostics'
     cycle_due_s) to the DDS receipt of that cycle's command, per AGV; a cycle without a due
     instant, or an AGV without that cycle's command, gives no sample."""
-    from agv_fleet_manager.control.messages import CommandSpec, WaypointSpec
 
     cells, emu = _emulator()
     m = emu.metrics
     m.reset(0.0)
 
     def cmd(agv, plan_id, t):
-        c = emu.units[agv].vehicle.cell
-        return CommandSpec(agv, plan_id, t, (WaypointSpec(t, *map(float, cells.xy[c]), c),),
-                           3.0, True)
+        return _hold_here(emu, agv, plan_id, t)
 
     m.command("agv01", cmd("agv01", 1, 10.0), 10.30, (0.0, 0.0, 0.0), dds_recv_s=10.20)
     m.command("agv02", cmd("agv02", 1, 10.0), 10.40, (0.0, 0.0, 0.0))  # no DDS stamp
@@ -173,16 +179,13 @@ def test_plan_instant_to_command_pairs_each_cycles_instant_with_its_commands_tak
     cycle's command: above 0, it drove its old command meanwhile while others drove the new
     one. A status pairs the cycles before it (their commands have surely arrived); the
     report pairs every cycle."""
-    from agv_fleet_manager.control.messages import CommandSpec, WaypointSpec
 
     cells, emu = _emulator()
     m = emu.metrics
     m.reset(0.0)
 
     def cmd(agv, plan_id, t):
-        c = emu.units[agv].vehicle.cell
-        return CommandSpec(agv, plan_id, t, (WaypointSpec(t, *map(float, cells.xy[c]), c),),
-                           3.0, True)
+        return _hold_here(emu, agv, plan_id, t)
 
     m.command("agv01", cmd("agv01", 1, 10.0), 10.30, (0.0, 0.0, 0.0))
     m.command("agv02", cmd("agv02", 1, 10.0), 11.20, (0.0, 0.0, 0.0))

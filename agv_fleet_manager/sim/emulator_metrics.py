@@ -221,24 +221,25 @@ class Metrics:
                 recv = self._recv.get(a, {}).get(cyc)
                 if sent is not None and recv is not None:
                     self.lat["used_state_to_command"].append(recv - sent)
-        for cyc in sorted(self._instant):
-            if before_cycle is not None and cyc >= before_cycle:
-                break
-            t = self._instant.pop(cyc)
-            for d in self._recv.values():
-                if cyc in d:
-                    self.lat["plan_instant_to_command"].append(d[cyc] - t)
-        for cyc in sorted(self._due):
-            if before_cycle is not None and cyc >= before_cycle:
-                break
-            due = self._due.pop(cyc)
-            for d in self._dds.values():
-                if cyc in d:
-                    self.lat["due_to_command"].append(d[cyc] - due)
+        self._pair(self._instant, self._recv, "plan_instant_to_command", before_cycle)
+        self._pair(self._due, self._dds, "due_to_command", before_cycle)
         for d in (*self._recv.values(), *self._dds.values()):
             if len(d) > 64:
                 for k in sorted(d)[:-32]:
                     del d[k]
+
+    def _pair(self, starts: dict[int, float], ends: dict[str, dict[int, float]], key: str,
+              before_cycle: int | None) -> None:
+        """For each cycle in ``starts`` (cycle -> an instant; taken out) before
+        ``before_cycle``: each AGV's time in ``ends`` (AGV -> cycle -> time) less it, into
+        latency ``key``."""
+        for cyc in sorted(starts):
+            if before_cycle is not None and cyc >= before_cycle:
+                break
+            t0 = starts.pop(cyc)
+            for d in ends.values():
+                if cyc in d:
+                    self.lat[key].append(d[cyc] - t0)
 
     # -- safety ---------------------------------------------------------------------------
 
