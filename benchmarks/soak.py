@@ -372,9 +372,7 @@ class Run:
                             {a: w.plant.footprint(a) for a in self.ids}, 0.0, seed)
         self._meters: dict[tuple, PlaneMeter] = {}
         # commands behind the AGV (issue 15 item 2), classed when they arrive (_on_behind)
-        self.behind = {k: {cls: {"count": 0, "holds": 0, "max_m": 0.0, "worst": None}
-                           for cls in ("under_command", "fault_driven")}
-                       for k in ("backward", "behind_reported")}
+        self.behind = _behind_table(worst=None)
         self.emu.metrics.on_behind = self._on_behind
         self._events: list = []  # (t, seq, what, agv, data)
         self._seq = 0
@@ -830,6 +828,13 @@ class Run:
 # -- the soak -------------------------------------------------------------------------------
 
 
+def _behind_table(**extra) -> dict:
+    """Commands behind the AGV (:meth:`Run._on_behind`), per kind and class."""
+    return {k: {cls: {"count": 0, "holds": 0, "max_m": 0.0, **extra}
+                for cls in ("under_command", "fault_driven")}
+            for k in ("backward", "behind_reported")}
+
+
 def totals(runs: list[dict]) -> dict:
     def s(key):
         return sum(r[key] for r in runs)
@@ -838,19 +843,14 @@ def totals(runs: list[dict]) -> dict:
                     ("collision_samples", "breach_samples", "collision_episodes",
                      "breach_episodes")} for cls in ("under_command", "fault_driven")}
     fb, faults = Counter(), Counter()
-    behind = {k: {cls: {"count": 0, "holds": 0, "max_m": 0.0} for cls in
-                  ("under_command", "fault_driven")} for k in ("backward", "behind_reported")}
-    behind_seeds = []
+    behind = _behind_table()
     for r in runs:
-        for k, by in r["emulator"].get("behind", {}).items():
+        for k, by in r["emulator"]["behind"].items():
             for cls, v in by.items():
                 t = behind[k][cls]
                 t["count"] += v["count"]
                 t["holds"] += v["holds"]
                 t["max_m"] = max(t["max_m"], v["max_m"])
-        u = r["emulator"].get("behind", {}).get("behind_reported", {}).get("under_command")
-        if u and u["holds"]:
-            behind_seeds.append(r["seed"])
     for r in runs:
         fb.update(r["fallbacks"])
         faults.update(f["kind"] for f in r["faults"])
@@ -883,7 +883,9 @@ def totals(runs: list[dict]) -> dict:
                                             if r["unresolved_deadlocks"]],
         "seeds_with_crashes": [r["seed"] for r in runs if r["crash"] is not None],
         "commands_behind": behind,
-        "seeds_with_holds_behind_reported_under_command": behind_seeds,
+        "seeds_with_holds_behind_reported_under_command": [
+            r["seed"] for r in runs
+            if r["emulator"]["behind"]["behind_reported"]["under_command"]["holds"]],
         "distance_km": round(sum(r["distance_m"] for r in runs) / 1e3, 1),
         "by_solver": dict(Counter(r["solver"] for r in runs)),
         "by_plant": dict(Counter(r["plant_kind"] + ":" + r["tasks"] for r in runs)),
@@ -982,7 +984,8 @@ def _write(a, args, mode: dict, runs: list[dict], wall: float) -> dict:
                                   "'behind_reported' behind the last pose it sent; "
                                   "'holds' of them hold commands (issue 15 item 2 asks "
                                   "for holds at or ahead of the last report; a moving "
-                                  "command behind it is a turn back on a two-way lane); "
+                                  "command behind it can be a turn back, the report's "
+                                  "heading being the old one); "
                                   f"under command: the AGV under no fault of its own, of "
                                   f"any kind, nor within {GRACE_S:g} s after one",
                "stall": f"an AGV with a task, still (< {STILL_M} m) for {STALL_S:g} s with "
