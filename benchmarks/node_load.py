@@ -194,6 +194,9 @@ def show(r: dict) -> None:
     pub = r.get("due_to_published_ms") or {}
     print(f"  planner's share of due (cycle due -> its last command published, node clock): "
           f"p50 {pub.get('p50')}, p99 {pub.get('p99')}, max {pub.get('max')} ms")
+    for k, v in (r.get("planner_phases_ms") or {}).items():
+        print(f"    {k.replace('_', ' ')}: p50 {v.get('p50')}, p99 {v.get('p99')}, max "
+              f"{v.get('max')} ms")
     sd, so = r["status_delay_ms"], r["solve_ms"]
     print(f"  cycle instant -> status: p50 {sd.get('p50')} ms, p99 {sd.get('p99')} ms; solve "
           f"p50 {so.get('p50')} ms, p99 {so.get('p99')} ms")

@@ -111,6 +111,8 @@ class Run:
         self.statuses: list[dict] = []
         self.timer_late: list[float] = []  # s, per cycle (the planner's diagnostics)
         self.out_s: list[float] = []  # s, per published cycle: due -> its commands published
+        # s, per published cycle: (due -> plan ready, ready -> commands built, built -> out)
+        self.phases: list[tuple[float, float, float]] = []
         self._id = 0
 
     def _pump(self, k: int, timeout_s: float, want=None):
@@ -132,9 +134,13 @@ class Run:
             if k == 0 and ev.get("event") == "diagnostics" and "cycle_timer_late_s" in (
                     ev.get("values") or {}):
                 self.timer_late.append(float(ev["values"]["cycle_timer_late_s"]))
-                if "commands_out_s" in ev["values"]:
-                    self.out_s.append(float(ev["values"]["commands_out_s"])
-                                      - float(ev["values"]["cycle_due_s"]))
+                v = ev["values"]
+                if "commands_out_s" in v:
+                    self.out_s.append(float(v["commands_out_s"]) - float(v["cycle_due_s"]))
+                if all(k in v for k in ("plan_ready_s", "commands_built_s", "commands_out_s")):
+                    due, ready, built, out = (float(v[k]) for k in (
+                        "cycle_due_s", "plan_ready_s", "commands_built_s", "commands_out_s"))
+                    self.phases.append((ready - due, built - ready, out - built))
             if want is not None and ev.get("id") == want:
                 return ev
         if want is not None:
@@ -166,6 +172,7 @@ class Run:
         cpu0, udp0, w0 = processes.process_cpu_s(self.fleet), processes.udp_receive_errors(), \
             time.time()
         n0, m0, o0 = len(self.statuses), len(self.timer_late), len(self.out_s)
+        p0 = len(self.phases)
         end = time.monotonic() + duration_s
         while time.monotonic() < end:
             self._pump(0, min(10.0, end - time.monotonic()))
@@ -179,6 +186,9 @@ class Run:
         out.update(window_s=round(w1 - w0, 1), window_wall_s=[w0, w1],
                    timer_late_ms=percentiles_ms(self.timer_late[m0:]),
                    due_to_published_ms=percentiles_ms(self.out_s[o0:]),
+                   planner_phases_ms={k: percentiles_ms([ph[i] for ph in self.phases[p0:]])
+                                      for i, k in enumerate(("due_to_ready", "ready_to_built",
+                                                             "built_to_out"))},
                    planner_cpu_s=round(cpu, 1),
                    planner_cpu_pct=round(100 * cpu / max(1e-9, w1 - w0)),
                    planner_rss_mb=rss, planner_hwm_mb=hwm, emulator_cpu_s=round(emu, 1),

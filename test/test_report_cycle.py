@@ -168,6 +168,59 @@ def test_a_plan_ahead_must_be_out_a_delivery_margin_before_its_instant(paper_pla
         assert res.commands and not res.not_published
 
 
+@pytest.mark.parametrize("build_s, send_s, slow_build, out", [
+    (0.0, 0.1, 0.0, True),  # ready 0.2 s before, out 0.1 s before: in time
+    (0.1, 0.3, 0.0, "ready"),  # out 0.2 s after its instant by the last cycles' build+send
+    (0.0, 0.1, 0.15, "built"),  # this build took 0.15 s: built 0.05 s before, out after
+])
+def test_a_plan_is_judged_by_when_its_commands_would_be_out(paper_plant, paper_cells,
+                                                            build_s, send_s, slow_build, out):
+    """A plan ahead must be out (its commands handed to the middleware) a delivery margin
+    before its instant. A thousand commands take a good part of a second to build and send,
+    so the rule counts the slowest recent build and send: when the plan is ready, and again
+    when its commands are built; the solver's deadline leaves that time too."""
+    import dataclasses
+
+    cfg, fm, rc, agvs = _setup(paper_plant, paper_cells)
+    cfg = dataclasses.replace(cfg, delivery_margin_s=0.3, late_tolerance_s=0.25)
+    for a, v in agvs.items():
+        st = v.update(0.0)
+        fm.report_state(StateReport(a, 0.0, st.x, st.y, st.speed_mps, st.status), now_s=0.0)
+    t = rc.instant(0.0, 0.5, cfg)
+    rc._last_instant = -math.inf
+    rc._build.append(build_s)
+    rc._send.append(send_s)
+    assert rc.hand_out_s() == (build_s, send_s)
+    now = [t - 0.2]
+    deadlines = []
+    plan_cycle, newer = fm.plan_cycle, rc._newer_than_sent
+
+    def spy(*a, **k):
+        deadlines.append(k["deadline_s"])
+        return plan_cycle(*a, **k)
+
+    def slow(cmds):  # the commands take this long to build
+        now[0] += slow_build
+        return newer(cmds)
+
+    fm.plan_cycle, rc._newer_than_sent = spy, slow
+    res = rc.run(0.0, cfg, clock=lambda: now[0], wait=False)
+    # the solve was given until the instant - margin + tolerance - publish margin - build
+    # - send
+    expect = max(0.05, (t - 0.3 + 0.25 - 0.05 - build_s - send_s) - (t - 0.2))
+    assert deadlines == [pytest.approx(min(cfg.deadline_s, expect))]
+    if out is True:
+        assert res.commands and not res.not_published
+        assert res.ready_s == pytest.approx(t - 0.2) and res.built_s == pytest.approx(t - 0.2)
+        rc.handed_out(res, t - 0.1)
+        assert rc.hand_out_s() == (pytest.approx(build_s), pytest.approx(0.1))
+    else:
+        assert not res.commands and f"s {out} " in res.not_published
+        assert "the slowest of the last" in res.not_published
+        # nothing was handed out: no AGV has a command
+        assert all(tr.command is None for tr in fm.tracker.tracks.values())
+
+
 def test_keep_clear_cuts_paths_towards_a_region_not_away_from_it(paper_cells, config):
     loop = RouteDatabase(paper_cells).loop("circumference")
     behind = AgvSnapshot("b", tuple(loop[0:12]))  # drives towards the region

@@ -16,11 +16,15 @@ At the cycle's instant ``due`` (the timer's):
    rounded up onto the grid of time steps the commands run on: each AGV is planned from where
    its command puts it then (the tracker's prediction, with the uncertainty its state's age
    gives: :mod:`.regions`), and the solver's deadline is cut so that the plan is out
-   ``delivery_margin_s`` before that instant (plus ``late_tolerance_s``).
+   ``delivery_margin_s`` before that instant (plus ``late_tolerance_s``): out means handed
+   to the middleware, so the deadline also leaves the time recent cycles took from a plan
+   ready to its commands built and sent (a thousand of them take a good part of a second).
 3. Plan (:meth:`.fleet.FleetManager.plan_cycle`: the controller with its deadline, the
    validator, the fallbacks).
-4. A plan ready after its instant + ``late_tolerance_s`` (a plan ahead: after its instant −
-   ``delivery_margin_s`` + ``late_tolerance_s``) is not handed out: the AGVs keep their
+4. A plan that would be out after its instant + ``late_tolerance_s`` (a plan ahead: after
+   its instant − ``delivery_margin_s`` + ``late_tolerance_s``) is not handed out: judged when
+   it is ready (with the slowest recent build and send), and again when its commands are
+   built (with the slowest recent send). The AGVs keep their
    commands, which were planned together. Handed out later, some AGVs would take the new
    plan after its instant while their neighbours already drive it (or the other way round):
    each plan is safe, the mix of the two is not. Otherwise the commands: for a plan ahead
@@ -79,6 +83,8 @@ class CycleResult:
     commands: list[CommandSpec] = field(default_factory=list)  # empty: nothing handed out
     synced: bool = True  # every live AGV's state for due_s arrived within the wait
     late_s: float = 0.0  # how long after instant_s the plan was ready
+    ready_s: float | None = None  # clock when the plan was ready (None: no plan)
+    built_s: float | None = None  # clock when its commands were built
     not_published: str = ""  # why the plan was not handed out
     notes: list[str] = field(default_factory=list)
     stops: list[str] = field(default_factory=list)  # AGVs that stopped since, who was held
@@ -100,6 +106,13 @@ class ReportCycle:
         self._origin: float | None = None  # the time-step grid of the commands
         self._last_instant = -math.inf
         self._took: deque[float] = deque(maxlen=LEAD_WINDOW)  # due -> commands out (s)
+        self._build: deque[float] = deque(maxlen=LEAD_WINDOW)  # plan ready -> commands built
+        self._send: deque[float] = deque(maxlen=LEAD_WINDOW)  # commands built -> out
+
+    def hand_out_s(self) -> tuple[float, float]:
+        """(build, send): the slowest of the last LEAD_WINDOW cycles from a plan ready to
+        its commands built, and from built to out (s; 0 before any was handed out)."""
+        return max(self._build, default=0.0), max(self._send, default=0.0)
 
     def lead_s(self, cfg: PlannerNodeConfig) -> float:
         """How far ahead of the cycle instant to plan: ``plan_ahead_s``, or more when recent
@@ -165,9 +178,10 @@ class ReportCycle:
         deadline = cfg.deadline_s
         # a plan ahead must be out a delivery margin before its instant (+ the tolerance)
         latest = cfg.late_tolerance_s - (cfg.delivery_margin_s if ahead else 0.0)
+        build_s, send_s = self.hand_out_s() if ahead else (0.0, 0.0)
         if ahead:
             deadline = max(MIN_DEADLINE_S, min(deadline, t + latest - PUBLISH_MARGIN_S
-                                               - clock()))
+                                               - build_s - send_s - clock()))
         if taking is not None:
             taking()
         hazards = m.hazards
@@ -185,15 +199,12 @@ class ReportCycle:
         if out is None:
             return res
         now = clock()
-        res.late_s = now - t
-        if res.late_s > latest:
+        res.late_s, res.ready_s = now - t, now
+        if res.late_s + build_s + send_s > latest:
             m.discard()
-            margin = (f" - delivery_margin_s = {cfg.delivery_margin_s}: the commands could "
-                      "reach some AGVs after the instant" if ahead else "")
-            res.not_published = (
-                f"plan for t = {t:.3f} s ready {res.late_s:.3f} s after its instant (> "
-                f"late_tolerance_s = {cfg.late_tolerance_s}{margin}); not published, the "
-                "AGVs keep their previous commands")
+            res.not_published = self._late_reason(t, res.late_s, "ready", build_s + send_s,
+                                                  "to build and send its commands", cfg,
+                                                  ahead)
             return res
         # Under the tracker's lock from here until the commands are the tracker's: a stop
         # reported meanwhile (another thread) comes either before (this plan is dropped) or
@@ -213,9 +224,26 @@ class ReportCycle:
                 cmds = self._with_prefix(cmds, now, t, planning.dt_s)
             cmds = self._newer_than_sent(self._holds_not_behind(
                 self._starts_where_reported(cmds)))
+            res.built_s = clock()
+            if res.built_s - t + send_s > latest:  # building took longer than it used to
+                m.discard()
+                res.not_published = self._late_reason(t, res.built_s - t, "built", send_s,
+                                                      "to send them", cfg, ahead)
+                return res
             m.hand_out(out.plan, cmds)
         res.commands = cmds
         return res
+
+    @staticmethod
+    def _late_reason(t: float, late_s: float, what: str, more_s: float, more: str,
+                     cfg: PlannerNodeConfig, ahead: bool) -> str:
+        margin = (f" - delivery_margin_s = {cfg.delivery_margin_s}: the commands could "
+                  "reach some AGVs after the instant" if ahead else "")
+        then = (f" + {more_s:.3f} s {more} (the slowest of the last {LEAD_WINDOW} cycles)"
+                if more_s > 0 else "")
+        return (f"plan for t = {t:.3f} s {what} {late_s:.3f} s after its instant{then} (> "
+                f"late_tolerance_s = {cfg.late_tolerance_s}{margin}); not published, the "
+                "AGVs keep their previous commands")
 
     def _wait_while_clock_stands(self, due_s: float, cfg: PlannerNodeConfig,
                                  clock: Callable[[], float], waited_s: float) -> bool:
@@ -323,9 +351,12 @@ class ReportCycle:
 
     def handed_out(self, res: CycleResult, now_s: float) -> None:
         """The host has sent ``res``'s commands at ``now_s`` (node clock): later cycles plan
-        far enough ahead for that."""
+        far enough ahead for that, and leave their solves the time to build and send them."""
         if res.instant_s > res.due_s:
             self._took.append(now_s - res.due_s)
+            if res.ready_s is not None and res.built_s is not None:
+                self._build.append(max(0.0, res.built_s - res.ready_s))
+                self._send.append(max(0.0, now_s - res.built_s))
 
     def _with_prefix(self, cmds: list[CommandSpec], now_s: float, t_s: float, dt: float
                      ) -> list[CommandSpec]:

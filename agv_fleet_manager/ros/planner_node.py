@@ -426,7 +426,8 @@ class PlannerNode(Node):
             executed_working_rate(plan, snap.snapshot, cfg.planning.execute_steps),
             len(plan.agv_ids), snap.stale, self._message(active, problems, notes),
             requested=out.requested, problems=problems, inputs=snap.inputs,
-            instant_s=instant, due_s=t, out_s=out_s)
+            instant_s=instant, due_s=t, out_s=out_s, ready_s=res.ready_s,
+            built_s=res.built_s)
 
     def _message(self, active: int, problems: list[InputProblem], notes: list[str]) -> str:
         parts = [f"{active} active"]
@@ -439,7 +440,7 @@ class PlannerNode(Node):
     def _publish_status(self, stamp_s, cycle, backend, solve_s, objective, feasible, fallback,
                         working_rate, agv_count, stale, message, requested="",
                         problems=(), inputs=(), instant_s=0.0, due_s=None,
-                        out_s=None) -> None:
+                        out_s=None, ready_s=None, built_s=None) -> None:
         if cycle > 0:  # the cycle's last step: idle before the status lets a lockstep clock
             # advance, else the next instant's timer found the cycle busy and skipped it
             self._busy.clear()
@@ -466,6 +467,10 @@ class PlannerNode(Node):
         if due_s is not None:  # when the cycle's timer was due (its states were taken then)
             kv["cycle_due_s"] = f"{due_s:.6f}"
             kv["cycle_timer_late_s"] = f"{self._late:.4f}"  # the cycle woke this much later
+        if ready_s is not None:  # when its plan was solved and validated
+            kv["plan_ready_s"] = f"{ready_s:.6f}"
+        if built_s is not None:  # when its commands were built
+            kv["commands_built_s"] = f"{built_s:.6f}"
         if out_s is not None:  # when its last command was handed to the middleware
             kv["commands_out_s"] = f"{out_s:.6f}"
         d.values = [KeyValue(key=k, value=str(v)) for k, v in kv.items()]
