@@ -221,6 +221,30 @@ def test_a_plan_is_judged_by_when_its_commands_would_be_out(paper_plant, paper_c
         assert all(tr.command is None for tr in fm.tracker.tracks.values())
 
 
+def test_a_plan_dropped_as_late_makes_the_next_cycles_plan_farther_ahead(paper_plant,
+                                                                        paper_cells):
+    """Cycles that became slower than the lead (no plan handed out yet, or more AGVs, a
+    slower backend) would all be dropped if the lead learned only from plans handed out:
+    the fleet would never get a plan again. A dropped plan counts with the time its
+    commands would have been out; the next cycle plans that far ahead plus the margin, and
+    its plan, as slow, is handed out."""
+    cfg, fm, rc, agvs = _setup(paper_plant, paper_cells)
+    T = cfg.planning.period_s
+    slow = cfg.plan_ahead_s + 0.4  # every cycle's plan is ready this long after its due
+    for a, v in agvs.items():
+        st = v.update(0.0)
+        fm.report_state(StateReport(a, 0.0, st.x, st.y, st.speed_mps, st.status), now_s=0.0)
+    first = rc.run(0.0, cfg, clock=lambda: slow, wait=False)
+    assert not first.commands and "late" in first.not_published
+    assert max(rc._took) == pytest.approx(slow)
+    for a, v in agvs.items():
+        st = v.update(T)
+        fm.report_state(StateReport(a, T, st.x, st.y, st.speed_mps, st.status), now_s=T)
+    second = rc.run(T, cfg, clock=lambda: T + slow, wait=False)
+    assert second.instant_s >= T + slow + cfg.delivery_margin_s - 1e-9
+    assert second.commands and not second.not_published
+
+
 def test_keep_clear_cuts_paths_towards_a_region_not_away_from_it(paper_cells, config):
     loop = RouteDatabase(paper_cells).loop("circumference")
     behind = AgvSnapshot("b", tuple(loop[0:12]))  # drives towards the region

@@ -59,7 +59,8 @@ STATE_WAIT_SHARE = 0.1
 #: node-clock seconds kept free between the solver's deadline and the plan's instant
 PUBLISH_MARGIN_S = 0.05
 #: the lead covers the slowest of the last LEAD_WINDOW cycles (from the instant to commands
-#: sent) plus ``delivery_margin_s``, for the commands to reach the AGVs
+#: sent, or for a plan dropped as late to when they would have been) plus
+#: ``delivery_margin_s``, for the commands to reach the AGVs
 LEAD_WINDOW = 10
 #: while the clock stands still (lockstep), the state wait goes on in slices of this (wall
 #: s), each ending with a look at the clock
@@ -202,6 +203,7 @@ class ReportCycle:
         res.late_s, res.ready_s = now - t, now
         if res.late_s + build_s + send_s > latest:
             m.discard()
+            self._late(ahead, now - due_s + build_s + send_s)
             res.not_published = self._late_reason(t, res.late_s, "ready", build_s + send_s,
                                                   "to build and send its commands", cfg,
                                                   ahead)
@@ -227,12 +229,22 @@ class ReportCycle:
             res.built_s = clock()
             if res.built_s - t + send_s > latest:  # building took longer than it used to
                 m.discard()
+                self._late(ahead, res.built_s - due_s + send_s)
                 res.not_published = self._late_reason(t, res.built_s - t, "built", send_s,
                                                       "to send them", cfg, ahead)
                 return res
             m.hand_out(out.plan, cmds)
         res.commands = cmds
         return res
+
+    def _late(self, ahead: bool, would_take_s: float) -> None:
+        """A plan ahead dropped as late: it would have been out ``would_take_s`` after its
+        cycle was due. The next cycles plan at least that far ahead (plus the delivery
+        margin): learning only from plans handed out, a fleet whose cycles became slower
+        than the lead (more AGVs, a slower backend, a loaded machine) would never get a plan
+        again."""
+        if ahead:
+            self._took.append(would_take_s)
 
     @staticmethod
     def _late_reason(t: float, late_s: float, what: str, more_s: float, more: str,
