@@ -245,6 +245,44 @@ def test_a_plan_dropped_as_late_makes_the_next_cycles_plan_farther_ahead(paper_p
     assert second.commands and not second.not_published
 
 
+def test_a_lead_grown_past_the_previous_commands_starts_where_they_end(paper_plant,
+                                                                      paper_cells):
+    """The lead grows by more than the commands' validity less a period (cycles became much
+    slower): the previous commands expire before the new instant. An AGV follows its
+    command to its end and stands there, where the tracker predicts it; the new command
+    leads up to the instant the same way (not a hold at the plan's start from now, which
+    put AGVs still on their way a cell or more from where they were: refused, or a jump).
+    Every AGV takes it without a jump."""
+    cfg, fm, rc, agvs = _setup(paper_plant, paper_cells)
+    T = cfg.planning.period_s
+    for a, v in agvs.items():
+        st = v.update(0.0)
+        fm.report_state(StateReport(a, 0.0, st.x, st.y, st.speed_mps, st.status), now_s=0.0)
+    first = rc.run(0.0, cfg, clock=lambda: 0.1, wait=False)
+    assert first.commands
+    rc.handed_out(first, 0.1)
+    for c in first.commands:
+        assert agvs[c.agv_id].on_command(c, 0.1)[0]
+    for a, v in agvs.items():
+        st = v.update(T)
+        fm.report_state(StateReport(a, T, st.x, st.y, st.speed_mps, st.status), now_s=T)
+    rc._took.append(rc.max_lead_s(cfg))  # the last cycle took as long as a lead can be
+    now = T + 0.1
+    second = rc.run(T, cfg, clock=lambda: now, wait=False)
+    assert second.commands and not second.not_published
+    expiry = max(c.expires_s for c in first.commands)
+    assert second.instant_s > expiry + 0.5  # every previous command ends before it
+    moving = 0
+    for c in second.commands:
+        v = agvs[c.agv_id]
+        before = v.update(now)
+        moving += before.speed_mps > 0
+        ok, why = v.on_command(c, now)
+        assert ok, why
+        assert math.hypot(v.xy[0] - before.x, v.xy[1] - before.y) < 1e-6, c.agv_id
+    assert moving  # (some were on their way when it came)
+
+
 def test_keep_clear_cuts_paths_towards_a_region_not_away_from_it(paper_cells, config):
     loop = RouteDatabase(paper_cells).loop("circumference")
     behind = AgvSnapshot("b", tuple(loop[0:12]))  # drives towards the region

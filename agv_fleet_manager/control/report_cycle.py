@@ -374,7 +374,9 @@ class ReportCycle:
                      ) -> list[CommandSpec]:
         """Each command from the last time step at or before ``now_s`` on: the AGV's
         previous command up to ``t_s`` where the plan starts it where that command puts it
-        at ``t_s``, else holding at its start."""
+        at ``t_s`` (up to its expiry, then standing where it ends: a lead that grew by more
+        than the validity less a period puts the instant after it), else holding at its
+        start."""
         g0 = self._origin + math.floor((now_s - self._origin) / dt + EPS_T) * dt
         steps = []
         g = g0
@@ -389,7 +391,7 @@ class ReportCycle:
             for c in cmds:
                 w0 = c.waypoints[0]
                 prev = tracks[c.agv_id].command if c.agv_id in tracks else None
-                follow = (prev is not None and prev.waypoints and prev.expires_s >= t_s - EPS_T
+                follow = (prev is not None and prev.waypoints
                           and command_cell_at(prev, t_s) == w0.cell)
                 pre = []
                 for g in steps:
