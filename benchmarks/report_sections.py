@@ -74,11 +74,38 @@ def node_load(results: Path) -> list[str]:
                  f"{r.get('planner_cpu_pct')} % of a core | "
                  f"{r.get('planner_rss_mb')} ({r.get('planner_hwm_mb')}) | "
                  f"{r.get('refused')} | {near} | {closest} | {per} |")
+    L += _node_load_phases(data)
     if meta:
         L += ["", f"Code {meta.get('commit', '?')}, {meta.get('machine', '')}.", ""]
         L += [f"- {n}" for n in meta.get("notes", [])]
         L += [f"- command: `{meta.get('command', '.venv/bin/python benchmarks/node_load.py')}`"]
     return L + [""]
+
+
+def _node_load_phases(data: list) -> list[str]:
+    """Where the planner's share goes (results from 2026-12-17 on: ``planner_phases_ms``),
+    and when the AGVs took their commands against the plan's instant."""
+    rows = [r for r in data if r.get("planner_phases_ms")]
+    if not rows:
+        return []
+    L = ["", "The planner's share by phase (node clock, per published cycle: due to plan "
+         "ready, ready to commands built, built to the last one handed to the middleware), "
+         "and the commands the AGVs took after their plan's instant (while their neighbours "
+         "already drove it):", "",
+         "| AGVs x Hz | solver | due -> ready p50 / p99 ms | ready -> built p50 / p99 ms | "
+         "built -> out p50 / p99 ms | taken after the instant | latest take, ms from the "
+         "instant |", "|---|---|--:|--:|--:|--:|--:|"]
+    for r in rows:
+        ph = r["planner_phases_ms"]
+        cell = [f"{ph.get(k, {}).get('p50', '-')} / {ph.get(k, {}).get('p99', '-')}"
+                for k in ("due_to_ready", "ready_to_built", "built_to_out")]
+        took = r.get("taken_after_instant") or {}
+        late = (r.get("latency_ms") or {}).get("after_instant") or {}
+        L.append(f"| {r['agvs']} x {r.get('rate_hz')} | {r.get('solver')} | "
+                 + " | ".join(cell)
+                 + f" | {took.get('commands', '-')} of {took.get('of', '-')} | "
+                 f"{late.get('max', '-')} |")
+    return L
 
 
 def soak(results: Path) -> list[str]:
