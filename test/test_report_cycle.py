@@ -236,13 +236,32 @@ def test_a_plan_dropped_as_late_makes_the_next_cycles_plan_farther_ahead(paper_p
         fm.report_state(StateReport(a, 0.0, st.x, st.y, st.speed_mps, st.status), now_s=0.0)
     first = rc.run(0.0, cfg, clock=lambda: slow, wait=False)
     assert not first.commands and "late" in first.not_published
-    assert max(rc._took) == pytest.approx(slow)
+    assert rc._recent_took() == pytest.approx(slow)
     for a, v in agvs.items():
         st = v.update(T)
         fm.report_state(StateReport(a, T, st.x, st.y, st.speed_mps, st.status), now_s=T)
     second = rc.run(T, cfg, clock=lambda: T + slow, wait=False)
     assert second.instant_s >= T + slow + cfg.delivery_margin_s - 1e-9
     assert second.commands and not second.not_published
+
+
+def test_a_slow_cycle_counts_in_the_lead_for_the_next_lead_window_cycles_only(paper_plant,
+                                                                             paper_cells):
+    """The lead covers the slowest of the last LEAD_WINDOW *cycles*: a host that does not
+    report its hand-outs (or a run of cycles without a plan) must not keep one slow cycle's
+    lead for good (a soak run kept a 3 s lead for 1600 s and ended with its fleet stood)."""
+    from agv_fleet_manager.control.report_cycle import LEAD_WINDOW
+
+    cfg, fm, rc, agvs = _setup(paper_plant, paper_cells)
+    slow = 2.0
+    rc.cycle = 5
+    rc._took.append((5, slow))
+    for cycle in range(5, 5 + LEAD_WINDOW):
+        rc.cycle = cycle
+        assert rc.lead_s(cfg) == pytest.approx(min(slow + cfg.delivery_margin_s,
+                                                   rc.max_lead_s(cfg)))
+    rc.cycle = 5 + LEAD_WINDOW
+    assert rc.lead_s(cfg) == pytest.approx(cfg.plan_ahead_s)
 
 
 def test_a_lead_grown_past_the_previous_commands_starts_where_they_end(paper_plant,
@@ -266,7 +285,7 @@ def test_a_lead_grown_past_the_previous_commands_starts_where_they_end(paper_pla
     for a, v in agvs.items():
         st = v.update(T)
         fm.report_state(StateReport(a, T, st.x, st.y, st.speed_mps, st.status), now_s=T)
-    rc._took.append(rc.max_lead_s(cfg))  # the last cycle took as long as a lead can be
+    rc._took.append((rc.cycle, rc.max_lead_s(cfg)))  # the last cycle took as long as a lead can be
     now = T + 0.1
     second = rc.run(T, cfg, clock=lambda: now, wait=False)
     assert second.commands and not second.not_published
@@ -503,7 +522,7 @@ def test_the_instant_is_never_nearer_than_recent_cycles_took_plus_the_delivery_m
     dt = cfg.planning.dt_s
     for took in (0.1, 0.71 * dt, 1.3 * dt, 2.05 * dt, cfg.planning.period_s + 0.2 * dt):
         rc._took.clear()
-        rc._took.append(took)
+        rc._took.append((rc.cycle, took))
         rc._last_instant = -math.inf
         t = rc.instant(10.0, 10.01, cfg)
         need = min(took + cfg.delivery_margin_s, rc.max_lead_s(cfg))

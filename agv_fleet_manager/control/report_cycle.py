@@ -106,7 +106,8 @@ class ReportCycle:
         self.cycle = 0
         self._origin: float | None = None  # the time-step grid of the commands
         self._last_instant = -math.inf
-        self._took: deque[float] = deque(maxlen=LEAD_WINDOW)  # due -> commands out (s)
+        # (cycle, due -> its commands out, s): those of the last LEAD_WINDOW cycles count
+        self._took: deque[tuple[int, float]] = deque(maxlen=LEAD_WINDOW)
         self._build: deque[float] = deque(maxlen=LEAD_WINDOW)  # plan ready -> commands built
         self._send: deque[float] = deque(maxlen=LEAD_WINDOW)  # commands built -> out
 
@@ -115,11 +116,19 @@ class ReportCycle:
         its commands built, and from built to out (s; 0 before any was handed out)."""
         return max(self._build, default=0.0), max(self._send, default=0.0)
 
+    def _recent_took(self) -> float | None:
+        """The slowest of the last LEAD_WINDOW cycles from due to commands out (s; a plan
+        dropped as late: to when they would have been), None if none of them counts. By
+        cycle, not by entry: a host that does not report its hand-outs (a simulated clock
+        that delivers at the solve's end) must not keep one slow cycle's lead for good."""
+        xs = [s for c, s in self._took if c > self.cycle - LEAD_WINDOW]
+        return max(xs) if xs else None
+
     def lead_s(self, cfg: PlannerNodeConfig) -> float:
         """How far ahead of the cycle instant to plan: ``plan_ahead_s``, or more when recent
         cycles took longer to hand their commands out (plus ``delivery_margin_s`` for them
         to reach the AGVs), at most :meth:`max_lead_s`."""
-        need = max(self._took, default=0.0) + cfg.delivery_margin_s
+        need = (self._recent_took() or 0.0) + cfg.delivery_margin_s
         return min(max(cfg.plan_ahead_s, need), self.max_lead_s(cfg))
 
     @staticmethod
@@ -141,8 +150,9 @@ class ReportCycle:
         if self._origin is None or want - self._origin > 10 * cfg.planning.horizon_s + 1e3:
             self._origin = want
         k = math.ceil((want - self._origin) / dt - 0.25)  # up to a quarter step less ahead
-        if self._took:  # never less than recent cycles took plus the delivery margin
-            need = min(max(self._took) + cfg.delivery_margin_s, self.max_lead_s(cfg))
+        took = self._recent_took()
+        if took is not None:  # never less than recent cycles took plus the delivery margin
+            need = min(took + cfg.delivery_margin_s, self.max_lead_s(cfg))
             k = max(k, math.ceil((due_s + need - self._origin) / dt - EPS_T))
         t = self._origin + k * dt
         while t <= self._last_instant + EPS_T:
@@ -244,7 +254,7 @@ class ReportCycle:
         than the lead (more AGVs, a slower backend, a loaded machine) would never get a plan
         again."""
         if ahead:
-            self._took.append(would_take_s)
+            self._took.append((self.cycle, would_take_s))
 
     @staticmethod
     def _late_reason(t: float, late_s: float, what: str, more_s: float, more: str,
@@ -365,7 +375,7 @@ class ReportCycle:
         """The host has sent ``res``'s commands at ``now_s`` (node clock): later cycles plan
         far enough ahead for that, and leave their solves the time to build and send them."""
         if res.instant_s > res.due_s:
-            self._took.append(now_s - res.due_s)
+            self._took.append((res.cycle, now_s - res.due_s))
             if res.ready_s is not None and res.built_s is not None:
                 self._build.append(max(0.0, res.built_s - res.ready_s))
                 self._send.append(max(0.0, now_s - res.built_s))
