@@ -264,6 +264,24 @@ def test_a_slow_cycle_counts_in_the_lead_for_the_next_lead_window_cycles_only(pa
     assert rc.lead_s(cfg) == pytest.approx(cfg.plan_ahead_s)
 
 
+def test_the_instants_stay_on_the_commands_time_step_grid_for_good(paper_plant, paper_cells):
+    """The grid's origin is moved up now and then (float precision); it moves by whole
+    steps, so an instant after that is still on the grid of the commands the AGVs drive,
+    whatever fraction of a step the lead is."""
+    cfg, fm, rc, agvs = _setup(paper_plant, paper_cells)
+    dt, T = cfg.planning.dt_s, cfg.planning.period_s
+    rc.cycle = 1
+    rc._took.append((1, 0.37 * dt))  # a lead of a fraction of a step
+    first = rc.instant(T, T + 0.01, cfg)
+    for k in range(2, 1000):
+        rc.cycle = k
+        rc._took.append((k, (0.37 + 0.29 * (k % 3)) * dt))
+        t = rc.instant(k * T, k * T + 0.01, cfg)
+        steps = (t - first) / dt
+        assert abs(steps - round(steps)) < 1e-6, (k, t)
+    assert k * T > 10 * cfg.planning.horizon_s + 1e3  # (the origin was moved)
+
+
 def test_a_lead_grown_past_the_previous_commands_starts_where_they_end(paper_plant,
                                                                       paper_cells):
     """The lead grows by more than the commands' validity less a period (cycles became much

@@ -147,8 +147,13 @@ class ReportCycle:
             self._origin = due_s
             return due_s
         want = due_s + self.lead_s(cfg)
-        if self._origin is None or want - self._origin > 10 * cfg.planning.horizon_s + 1e3:
+        if self._origin is None:
             self._origin = want
+        elif want - self._origin > 10 * cfg.planning.horizon_s + 1e3:
+            # moved up by whole steps (float precision), never off the grid: a grid moved
+            # to a lead's fraction of a step put every AGV's new command out of step with
+            # the one it drove (commands behind AGVs, up to 0.5 m, every ~1050 s)
+            self._origin += math.floor((want - self._origin) / dt) * dt
         k = math.ceil((want - self._origin) / dt - 0.25)  # up to a quarter step less ahead
         took = self._recent_took()
         if took is not None:  # never less than recent cycles took plus the delivery margin
