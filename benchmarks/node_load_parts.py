@@ -137,9 +137,9 @@ class Run:
                 v = ev["values"]
                 if "commands_out_s" in v:
                     self.out_s.append(float(v["commands_out_s"]) - float(v["cycle_due_s"]))
-                if all(k in v for k in ("plan_ready_s", "commands_built_s", "commands_out_s")):
-                    due, ready, built, out = (float(v[k]) for k in (
-                        "cycle_due_s", "plan_ready_s", "commands_built_s", "commands_out_s"))
+                keys = ("cycle_due_s", "plan_ready_s", "commands_built_s", "commands_out_s")
+                if all(key in v for key in keys):
+                    due, ready, built, out = (float(v[key]) for key in keys)
                     self.phases.append((ready - due, built - ready, out - built))
             if want is not None and ev.get("id") == want:
                 return ev

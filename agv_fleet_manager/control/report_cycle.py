@@ -112,8 +112,8 @@ class ReportCycle:
         self._send: deque[float] = deque(maxlen=LEAD_WINDOW)  # commands built -> out
 
     def hand_out_s(self) -> tuple[float, float]:
-        """(build, send): the slowest of the last LEAD_WINDOW cycles from a plan ready to
-        its commands built, and from built to out (s; 0 before any was handed out)."""
+        """(build, send): the slowest of the last LEAD_WINDOW plans handed out from ready
+        to its commands built, and from built to out (s; 0 before any was handed out)."""
         return max(self._build, default=0.0), max(self._send, default=0.0)
 
     def _recent_took(self) -> float | None:
@@ -217,12 +217,8 @@ class ReportCycle:
         now = clock()
         res.late_s, res.ready_s = now - t, now
         if res.late_s + build_s + send_s > latest:
-            m.discard()
-            self._late(ahead, now - due_s + build_s + send_s)
-            res.not_published = self._late_reason(t, res.late_s, "ready", build_s + send_s,
-                                                  "to build and send its commands", cfg,
-                                                  ahead)
-            return res
+            return self._drop_late(res, due_s, now, "ready", build_s + send_s,
+                                   "to build and send its commands", cfg, ahead)
         # Under the tracker's lock from here until the commands are the tracker's: a stop
         # reported meanwhile (another thread) comes either before (this plan is dropped) or
         # after (its holds are newer than these commands).
@@ -243,34 +239,34 @@ class ReportCycle:
                 self._starts_where_reported(cmds)))
             res.built_s = clock()
             if res.built_s - t + send_s > latest:  # building took longer than it used to
-                m.discard()
-                self._late(ahead, res.built_s - due_s + send_s)
-                res.not_published = self._late_reason(t, res.built_s - t, "built", send_s,
-                                                      "to send them", cfg, ahead)
-                return res
+                return self._drop_late(res, due_s, res.built_s, "built", send_s,
+                                       "to send them", cfg, ahead)
             m.hand_out(out.plan, cmds)
         res.commands = cmds
         return res
 
-    def _late(self, ahead: bool, would_take_s: float) -> None:
-        """A plan ahead dropped as late: it would have been out ``would_take_s`` after its
-        cycle was due. The next cycles plan at least that far ahead (plus the delivery
-        margin): learning only from plans handed out, a fleet whose cycles became slower
-        than the lead (more AGVs, a slower backend, a loaded machine) would never get a plan
-        again."""
+    def _drop_late(self, res: CycleResult, due_s: float, at_s: float, what: str,
+                   more_s: float, more: str, cfg: PlannerNodeConfig, ahead: bool
+                   ) -> CycleResult:
+        """``res``'s plan, ``what`` (ready, built) at ``at_s`` and out ``more_s`` later, is
+        late: not handed out (the manager's fallbacks go on from the plan before), with the
+        reason. A plan ahead counts in the lead with when it would have been out, so the
+        next cycles plan at least that far ahead: learning only from plans handed out, a
+        fleet whose cycles became slower than the lead (more AGVs, a slower backend, a
+        loaded machine) would never get a plan again."""
+        self.manager.discard()
         if ahead:
-            self._took.append((self.cycle, would_take_s))
-
-    @staticmethod
-    def _late_reason(t: float, late_s: float, what: str, more_s: float, more: str,
-                     cfg: PlannerNodeConfig, ahead: bool) -> str:
+            self._took.append((self.cycle, at_s - due_s + more_s))
+        t = res.instant_s
         margin = (f" - delivery_margin_s = {cfg.delivery_margin_s}: the commands could "
                   "reach some AGVs after the instant" if ahead else "")
         then = (f" + {more_s:.3f} s {more} (the slowest of the last {LEAD_WINDOW} cycles)"
                 if more_s > 0 else "")
-        return (f"plan for t = {t:.3f} s {what} {late_s:.3f} s after its instant{then} (> "
-                f"late_tolerance_s = {cfg.late_tolerance_s}{margin}); not published, the "
-                "AGVs keep their previous commands")
+        res.not_published = (
+            f"plan for t = {t:.3f} s {what} {at_s - t:.3f} s after its instant{then} (> "
+            f"late_tolerance_s = {cfg.late_tolerance_s}{margin}); not published, the AGVs "
+            "keep their previous commands")
+        return res
 
     def _wait_while_clock_stands(self, due_s: float, cfg: PlannerNodeConfig,
                                  clock: Callable[[], float], waited_s: float) -> bool:
